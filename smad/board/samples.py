@@ -1,0 +1,22 @@
+"""The in-memory form of the 5 kHz sample stream, shared by every backend, the recorder and codecs."""
+
+from __future__ import annotations
+
+import numpy as np
+
+# One row per 5 kHz sample, as a board delivers it: raw ADC codes, never volts.
+SAMPLE_DTYPE = np.dtype(
+    [
+        ("seq", "<u8"),        # sample sequence number since board start (host-unwrapped)
+        ("t_us", "<u8"),       # board timestamp of the sample, microseconds
+        ("gate", "u1"),        # MOSFET gate state while the sample was taken (1 = ON)
+        ("vd_code", "<i2"),    # ADC code of the amplified bridge voltage V_d
+        ("vs_code", "<i2"),    # ADC code of the buffered V_s/2
+        ("tamb_code", "<i2"),  # ADC code of the thermocouple conditioner output
+        ("enc_count", "<i4"),  # quadrature encoder count (72 counts/mm), positive = contraction
+    ]
+)
+
+
+def empty_block(n: int) -> np.ndarray:
+    return np.zeros(n, dtype=SAMPLE_DTYPE)

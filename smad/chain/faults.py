@@ -1,0 +1,58 @@
+"""Faults a user or test can inject into the emulated hardware, by name, at a time."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+# name -> what breaks. Transport faults (link_cut, sample_stall) act in the board layer.
+FAULT_NAMES: dict[str, str] = {
+    "wire_break": "the SMA wire opens: R -> infinity, no heating current",
+    "wire_short": "the wire is shorted at its terminals: R -> ~0, the wire gets no power",
+    "thermocouple_open": "the thermocouple opens: the conditioner drives its output up-scale",
+    "supply_loss": "the heating supply drops to 0 V",
+    "supply_sag": "the heating supply sags to 70 % of nominal",
+    "adc_saturation": "the V_s divider fails: the V_s channel pins at ADC full scale",
+    "link_cut": "the host<->board link goes silent (board side)",
+    "sample_stall": "the board stops delivering samples while its PWM keeps running",
+}
+
+SHORT_RESIDUAL_OHM = 0.005
+OPEN_WIRE_OHM = 1e9
+SAG_FRACTION = 0.7
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    name: str
+    t_s: float
+
+    @classmethod
+    def parse(cls, text: str) -> FaultSpec:
+        """'wire_break@30.5' -> FaultSpec('wire_break', 30.5)."""
+        name, sep, at = text.partition("@")
+        name = name.strip()
+        if name not in FAULT_NAMES:
+            raise ValueError(f"unknown fault {name!r}; known: {', '.join(FAULT_NAMES)}")
+        if not sep:
+            raise ValueError(f"fault {text!r}: expected NAME@T_S, e.g. wire_break@30")
+        try:
+            t_s = float(at)
+        except ValueError:
+            raise ValueError(f"fault {text!r}: time {at!r} is not a number of seconds") from None
+        if t_s < 0:
+            raise ValueError(f"fault {text!r}: time must be >= 0")
+        return cls(name, t_s)
+
+
+class ActiveFaults:
+    """Which injected faults are active at a given time (they never heal by themselves)."""
+
+    def __init__(self, specs: Iterable[FaultSpec] = ()) -> None:
+        self.specs = sorted(specs, key=lambda s: s.t_s)
+        self.active: frozenset[str] = frozenset()
+
+    def update(self, t_s: float) -> frozenset[str]:
+        if self.specs:
+            self.active = frozenset(s.name for s in self.specs if s.t_s <= t_s)
+        return self.active

@@ -1,0 +1,301 @@
+"""Validated configuration: config/default.yaml is the schema, user files and --set merge over it.
+
+Every key a user may set exists in default.yaml with a value of the right type; that file is the
+single list of parameters. Ranges and choices live in RANGES below. Anything else is an error that
+names the file and the dotted key, and nothing is half-applied: a failed load returns no config.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import math
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+DEFAULT_PATH = Path(__file__).resolve().parent.parent / "config" / "default.yaml"
+
+_POSITIVE = (1e-12, math.inf)
+_FRACTION = (0.0, 1.0)
+
+# Bounds are physical plausibility, not the thesis's values: they catch unit slips (mm for m).
+RANGES: dict[str, tuple[float, float] | frozenset[str]] = {
+    "plant.wire.length_m": (0.01, 5.0),
+    "plant.wire.diameter_m": (2.5e-5, 2.0e-3),
+    "plant.wire.density_kg_m3": (1000.0, 20000.0),
+    "plant.wire.specific_heat_j_kgc": (50.0, 5000.0),
+    "plant.convection_h_w_m2c": (1.0, 5000.0),
+    "plant.convection_noise.relative_std": (0.0, 0.5),
+    "plant.convection_noise.correlation_time_s": (0.01, 1000.0),
+    "plant.latent_heat_j_kg": (0.0, 100000.0),
+    "plant.phase.a_per_c": (1e-3, 10.0),
+    "plant.phase.b_c_per_mpa": (0.0, 5.0),
+    "plant.phase.cooling_shift_c": (0.0, 200.0),
+    "plant.resistance.reference_length_m": (0.01, 5.0),
+    "plant.resistance.reference_diameter_m": (2.5e-5, 2.0e-3),
+    "plant.resistance.r0m_ohm": _POSITIVE,
+    "plant.resistance.r0a_ohm": _POSITIVE,
+    "plant.strain.austenite_modulus_gpa": (1.0, 500.0),
+    "plant.load.cage_mass_kg": (0.0, 100.0),
+    "plant.load.added_mass_kg": (0.0, 100.0),
+    "plant.load.change_duration_s": (0.0, 60.0),
+    "environment.chamber.hysteresis_c": (0.0, 20.0),
+    "environment.chamber.cycle_period_s": (1.0, 1e5),
+    "environment.door.rate_limit_c_s": (0.0, 100.0),
+    "environment.door.open_time_constant_s": (0.01, 1e4),
+    "environment.thermocouple_staircase_c": (0.0, 20.0),
+    "chain.supply_v": (0.5, 48.0),
+    "chain.supply_source_ohm": (0.0, 10.0),
+    "chain.supply_ripple_v": (0.0, 5.0),
+    "chain.supply_ripple_hz": (0.0, 2500.0),
+    "chain.bridge.r_o_ohm": _POSITIVE,
+    "chain.bridge.r_sm_ohm": _POSITIVE,
+    "chain.bridge.r_om_ohm": _POSITIVE,
+    "chain.vd_amp_gain": (1.0, 1e5),
+    "chain.vd_divider_ratio": (1e-3, 1.0),
+    "chain.vd_rail_v": (1.0, 48.0),
+    "chain.vd_noise_v": (0.0, 1.0),
+    "chain.vs_divider_ratio": (1e-3, 1.0),
+    "chain.vs_noise_v": (0.0, 1.0),
+    "chain.adc.range_v": (0.1, 100.0),
+    "chain.adc.bits": (8, 24),
+    "chain.adc.gain_error": (0.5, 2.0),
+    "chain.thermocouple.c_per_v": _POSITIVE,
+    "chain.thermocouple.noise_c": (0.0, 10.0),
+    "chain.encoder_counts_per_mm": _POSITIVE,
+    "chain.mosfet.transient_samples": (0, 20),
+    "chain.mosfet.transient_vs_sag": _FRACTION,
+    "processing.resistance_method": frozenset({"bridge", "polynomial"}),
+    "processing.bridge.r_o_ohm": _POSITIVE,
+    "processing.bridge.r_sm_ohm": _POSITIVE,
+    "processing.bridge.r_om_ohm": _POSITIVE,
+    "processing.vd_gain": _POSITIVE,
+    "processing.vs_gain": _POSITIVE,
+    "processing.adc_gain_correction": (0.5, 2.0),
+    "processing.drop_on_samples": (0, 20),
+    "rates.sample_hz": (100, 100000),
+    "rates.pwm_hz": (1, 1000),
+    "rates.duty_resolution": (1e-4, 0.1),
+    "rates.min_duty": _FRACTION,
+    "rates.control_lead_ms": (0.0, 20.0),
+    "controller.name": frozenset(
+        {"priming", "no-priming", "probing-half", "probing-minus", "probing-bangbang", "priming-v2"}
+    ),
+    "controller.model.wire.length_m": (0.01, 5.0),
+    "controller.model.wire.diameter_m": (2.5e-5, 2.0e-3),
+    "controller.model.convection_h_w_m2c": (1.0, 5000.0),
+    "controller.k_e": (0.0, 1000.0),
+    "controller.t_buffer_c": (0.0, 100.0),
+    "controller.preheat_rate_c_s": (0.1, 1000.0),
+    "controller.actuation_rate_c_s": (0.1, 1000.0),
+    "controller.actuation_overshoot_c": (0.0, 300.0),
+    "controller.power_limit_w": (0.0, 1000.0),
+    "controller.psi_temp_step_c": (0.01, 10.0),
+    "controller.psi_resistance_step_ohm": (1e-4, 1.0),
+    "trial.buffer_s": (0.0, 60.0),
+    "trial.actuate_at_s": (0.0, 3600.0),
+    "trial.actuate_s": (0.0, 600.0),
+    "trial.cooldown_s": (0.0, 600.0),
+}
+
+
+class ConfigError(ValueError):
+    """A config file or override is invalid. The message names the source and the dotted key."""
+
+
+Config = dict[str, Any]
+
+
+def _load_yaml(path: Path) -> Any:
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+
+
+def load_defaults() -> Config:
+    data = _load_yaml(DEFAULT_PATH)
+    if not isinstance(data, dict):
+        raise ConfigError(f"{DEFAULT_PATH}: top level must be a mapping")
+    return data
+
+
+def _type_name(value: Any) -> str:
+    if isinstance(value, bool):
+        return "bool"
+    if isinstance(value, int):
+        return "int"
+    if isinstance(value, float):
+        return "float"
+    if isinstance(value, str):
+        return "str"
+    if isinstance(value, list):
+        return "list"
+    if isinstance(value, dict):
+        return "mapping"
+    return type(value).__name__
+
+
+def _coerce(default: Any, value: Any, where: str) -> Any:
+    """Return value converted to the type of default, or raise naming `where`."""
+    if isinstance(default, bool):
+        if isinstance(value, bool):
+            return value
+    elif isinstance(default, int):
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+    elif isinstance(default, float):
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            value = float(value)
+            if math.isnan(value) and not math.isnan(default):
+                raise ConfigError(f"{where}: NaN is not allowed here")
+            if math.isinf(value):
+                raise ConfigError(f"{where}: must be finite, got {value}")
+            return value
+    elif isinstance(default, str):
+        if isinstance(value, str):
+            return value
+    elif isinstance(default, list) and isinstance(value, list):
+        if default and len(value) != len(default):
+            raise ConfigError(f"{where}: expected a list of {len(default)} items, got {len(value)}")
+        return [_coerce(default[0], v, f"{where}[{i}]") if default else v for i, v in enumerate(value)]
+    raise ConfigError(
+        f"{where}: expected {_type_name(default)}, got {_type_name(value)} {value!r}"
+    )
+
+
+def _merge(base: Config, override: Mapping[str, Any], source: str, prefix: str = "") -> None:
+    for key, value in override.items():
+        dotted = f"{prefix}{key}"
+        if not isinstance(key, str) or key not in base:
+            raise ConfigError(f"{source}: unknown key '{dotted}'")
+        default = base[key]
+        if isinstance(default, dict):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{source}: '{dotted}' must be a mapping, got {_type_name(value)}")
+            _merge(default, value, source, dotted + ".")
+        else:
+            base[key] = _coerce(default, value, f"{source}: '{dotted}'")
+
+
+def _check_ranges(cfg: Config, source_of: Mapping[str, str]) -> None:
+    for dotted, rule in RANGES.items():
+        value = get(cfg, dotted)
+        where = f"{source_of.get(dotted, str(DEFAULT_PATH))}: '{dotted}'"
+        if isinstance(rule, frozenset):
+            if value not in rule:
+                raise ConfigError(f"{where}: {value!r} is not one of {sorted(rule)}")
+            continue
+        lo, hi = rule
+        if not (lo <= value <= hi):
+            raise ConfigError(f"{where}: {value!r} is outside [{lo:g}, {hi:g}]")
+    lo, hi = get(cfg, "controller.stress_range_mpa")
+    if not 0.0 <= lo < hi <= 2000.0:
+        raise ConfigError(
+            f"{source_of.get('controller.stress_range_mpa', DEFAULT_PATH)}: "
+            f"'controller.stress_range_mpa': need 0 <= low < high <= 2000, got [{lo}, {hi}]"
+        )
+
+
+def _leaves(tree: Mapping[str, Any], prefix: str = "") -> Iterable[str]:
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            yield from _leaves(value, f"{prefix}{key}.")
+        else:
+            yield f"{prefix}{key}"
+
+
+def parse_set(item: str) -> tuple[str, Any]:
+    """Split a `--set dotted.key=value` item; the value is read as a YAML scalar or list."""
+    if "=" not in item:
+        raise ConfigError(f"--set {item!r}: expected dotted.key=value")
+    key, raw = item.split("=", 1)
+    key = key.strip()
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"--set {key}: cannot parse value {raw!r}: {exc}") from None
+    if isinstance(value, str) and value.lower() in {"nan", ".nan"}:  # YAML only knows .nan
+        value = math.nan
+    return key, value
+
+
+def _nest(dotted: str, value: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    node = out
+    parts = dotted.split(".")
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+    node[parts[-1]] = value
+    return out
+
+
+def load_config(
+    files: Iterable[str | Path] = (),
+    sets: Iterable[str] = (),
+    overrides: Mapping[str, Any] | None = None,
+) -> Config:
+    """Defaults, then each file, then each --set item, then programmatic overrides (dotted keys)."""
+    cfg = load_defaults()
+    source_of: dict[str, str] = {}
+    for file in files:
+        path = Path(file)
+        data = _load_yaml(path)
+        if data is None:
+            continue
+        if not isinstance(data, dict):
+            raise ConfigError(f"{path}: top level must be a mapping")
+        _merge(cfg, data, str(path))
+        for leaf in _leaves(data):
+            source_of[leaf] = str(path)
+    items = [parse_set(s) for s in sets]
+    items += list((overrides or {}).items())
+    for dotted, value in items:
+        source = f"--set {dotted}"
+        _merge(cfg, _nest(dotted, value), "--set")
+        source_of[dotted] = source
+    _check_ranges(cfg, source_of)
+    return cfg
+
+
+def get(cfg: Mapping[str, Any], dotted: str) -> Any:
+    node: Any = cfg
+    for part in dotted.split("."):
+        node = node[part]
+    return node
+
+
+def with_overrides(cfg: Config, overrides: Mapping[str, Any]) -> Config:
+    """A validated copy of cfg with dotted-key overrides applied."""
+    out = copy.deepcopy(cfg)
+    for dotted, value in overrides.items():
+        _merge(out, _nest(dotted, value), f"override {dotted}")
+    _check_ranges(out, {k: f"override {k}" for k in overrides})
+    return out
+
+
+def config_hash(cfg: Mapping[str, Any]) -> str:
+    blob = json.dumps(cfg, sort_keys=True, default=str).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+__all__ = [
+    "Config",
+    "ConfigError",
+    "config_hash",
+    "get",
+    "load_config",
+    "load_defaults",
+    "parse_set",
+    "with_overrides",
+]

@@ -1,0 +1,1 @@
+"""Controllers: each module one controller, selected by name through smad.control.registry."""

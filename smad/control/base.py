@@ -1,0 +1,68 @@
+"""The controller contract: one 25 Hz record in, the next period's duty and observable state out.
+
+A controller knows nothing of clocks, threads or backends: the same object runs in simulated time
+(smad sim ...) and on the wall clock (smad run). It is deterministic given its inputs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any, Protocol
+
+from smad.processing.record import PeriodRecord
+
+
+class Command(str, Enum):
+    ARM = "arm"            # IDLE -> PREHEAT (start priming)
+    ACTUATE = "actuate"    # MAINTAIN (or IDLE for no-priming) -> ACTUATE
+    RELEASE = "release"    # any heating state -> COOLDOWN (duty 0)
+
+
+class State(str, Enum):
+    IDLE = "IDLE"
+    PREHEAT = "PREHEAT"
+    MAINTAIN = "MAINTAIN"
+    ACTUATE = "ACTUATE"
+    COOLDOWN = "COOLDOWN"
+    FAULT = "FAULT"
+
+
+@dataclass(frozen=True)
+class Transition:
+    """One state change, with why it happened and the values that caused it."""
+
+    t_s: float
+    period_index: int
+    from_state: State
+    to_state: State
+    reason: str
+    values: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    duty: float                           # 0..1, for the next PWM period
+    state: State
+    observables: dict[str, float]         # e.g. t_est_c, t_ref_c, t_peak_c, stress_est_mpa, power_w
+    transitions: tuple[Transition, ...] = ()
+
+
+class Controller(Protocol):
+    name: str
+
+    def step(self, record: PeriodRecord, commands: tuple[Command, ...] = ()) -> ControlOutput:
+        """Consume the record of period k; return the duty for period k+1."""
+        ...
+
+    def fault(self, reason: str) -> None:
+        """Enter FAULT: duty 0 from the next call on, until reset()."""
+        ...
+
+    def reset(self) -> None:
+        """Back to IDLE with fresh internal state (after fault-clear)."""
+        ...
+
+    def snapshot(self) -> dict[str, Any]:
+        """Observable internal state for status/recordings (JSON-serialisable)."""
+        ...

@@ -1,0 +1,110 @@
+"""The wire's surroundings: the fridge chamber (bang-bang band, door openings), the load on the wire,
+and the turbulent convection disturbance. Each advances once per PWM period with scalar math."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+# Setpoints at the ends of the chamber's range sit still inside the band (7.5.1.1).
+_STATIC_SETPOINT_LIMITS_C = (-30.0, 40.0)
+
+
+class Ambient:
+    """True ambient temperature near the wire.
+
+    Closed door: the OMEGA controller's bang-bang action makes T_amb a triangle wave spanning
+    setpoint +- hysteresis; its phase is a per-trial random draw. At the extreme setpoints the band
+    is not exercised and T_amb rests at a fixed point inside it. Open door: T_amb relaxes toward the
+    room-side temperature, rate limited (7.3, condition B: -25...15 C at <= 1.5 C/s).
+    """
+
+    def __init__(
+        self,
+        env: Mapping[str, Any],
+        setpoint_c: float,
+        chamber_phase: float,
+        door_openings: Sequence[tuple[float, float]] = (),
+        ramp_c_s: float = 0.0,
+    ) -> None:
+        chamber, door = env["chamber"], env["door"]
+        self.setpoint_c = setpoint_c
+        self.band_c = chamber["hysteresis_c"]
+        self.cycle_s = chamber["cycle_period_s"]
+        self.phase = chamber_phase % 1.0
+        lo, hi = _STATIC_SETPOINT_LIMITS_C
+        self.static = chamber["extreme_setpoints_static"] and not (lo < setpoint_c < hi)
+        self.door_openings = tuple(door_openings)
+        self.rate_limit_c_s = door["rate_limit_c_s"]
+        self.open_temp_c = door["open_temp_c"]
+        self.tau_s = door["open_time_constant_s"]
+        self.ramp_c_s = ramp_c_s
+        self.temp_c = self.chamber_c(0.0)
+
+    def chamber_c(self, t_s: float) -> float:
+        if self.static:
+            return self.setpoint_c + (2.0 * self.phase - 1.0) * 0.5 * self.band_c + self.ramp_c_s * t_s
+        x = (t_s / self.cycle_s + self.phase) % 1.0
+        tri = 4.0 * x - 1.0 if x < 0.5 else 3.0 - 4.0 * x  # -1..1
+        return self.setpoint_c + self.band_c * tri + self.ramp_c_s * t_s
+
+    def door_open(self, t_s: float) -> bool:
+        return any(t0 <= t_s < t1 for t0, t1 in self.door_openings)
+
+    def advance(self, t_s: float, dt_s: float) -> float:
+        """T_amb at time t_s (end of a step of dt_s)."""
+        if not self.door_openings:
+            self.temp_c = self.chamber_c(t_s)
+            return self.temp_c
+        target = self.open_temp_c if self.door_open(t_s) else self.chamber_c(t_s)
+        step = (target - self.temp_c) * (1.0 - math.exp(-dt_s / self.tau_s))
+        limit = self.rate_limit_c_s * dt_s
+        self.temp_c += max(-limit, min(limit, step))
+        return self.temp_c
+
+
+class Load:
+    """Wire stress from the hanging mass; weights go on and off smoothly over change_duration_s."""
+
+    def __init__(
+        self, initial_stress_mpa: float, changes: Sequence[tuple[float, float]], duration_s: float
+    ) -> None:
+        self.initial = initial_stress_mpa
+        self.changes = sorted(changes)
+        self.duration_s = max(duration_s, 1e-9)
+
+    def stress_mpa(self, t_s: float) -> float:
+        value = self.initial
+        for t0, new in self.changes:
+            if t_s <= t0:
+                break
+            x = min((t_s - t0) / self.duration_s, 1.0)
+            value = value + (new - value) * 0.5 * (1.0 - math.cos(math.pi * x))
+        return value
+
+
+class ConvectionNoise:
+    """h fluctuation as an Ornstein-Uhlenbeck (coloured) process, relative to the nominal h."""
+
+    def __init__(self, relative_std: float, correlation_time_s: float, rng: np.random.Generator) -> None:
+        self.std = relative_std
+        self.tau_s = correlation_time_s
+        self.rng = rng
+        self.x = rng.normal(0.0, relative_std) if relative_std > 0 else 0.0
+        self._pool = np.empty(0)
+        self._i = 0
+
+    def advance(self, dt_s: float) -> float:
+        """The factor h(t)/h for the next step."""
+        if self.std <= 0.0:
+            return 1.0
+        if self._i >= len(self._pool):
+            self._pool = self.rng.standard_normal(4096)
+            self._i = 0
+        a = math.exp(-dt_s / self.tau_s)
+        self.x = a * self.x + self.std * math.sqrt(1.0 - a * a) * float(self._pool[self._i])
+        self._i += 1
+        return max(0.2, 1.0 + self.x)

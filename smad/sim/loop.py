@@ -15,7 +15,8 @@ from typing import Any
 import numpy as np
 
 from smad.control.base import Command, Controller, Transition
-from smad.processing.processor import DataProcessor
+from smad.runtime.pipeline import CommandResult, ControlPipeline
+from smad.runtime.supervisor import Fault
 from smad.sim.board import EmulatedBoard
 from smad.sim.scenario import Scenario
 
@@ -41,6 +42,9 @@ class SimResult:
     truth_tamb_c: np.ndarray
     truth_power_w: np.ndarray
     transitions: list[Transition] = field(default_factory=list)
+    faults: list[tuple[float, Fault]] = field(default_factory=list)    # (t_s detected, fault)
+    command_results: list[CommandResult] = field(default_factory=list)
+    governor_active: np.ndarray | None = None
     period_s: float = 0.04
 
 
@@ -58,12 +62,12 @@ def simulate(
     *,
     seed: int,
     duration_s: float,
-    commands: Sequence[tuple[float, Command]] = (),
+    commands: Sequence[tuple[float, Command | str]] = (),
     progress: Callable[[int, int], None] | None = None,
     keep_samples: bool = False,
 ) -> SimResult:
     board = EmulatedBoard(cfg, scenario, seed)
-    processor = DataProcessor(cfg)
+    pipeline = ControlPipeline(cfg, controller)
     n_periods = round(duration_s / board.period_s)
     cutoff = control_cutoff_samples(cfg)
     t_control_offset = cutoff * board.dt_s
@@ -78,6 +82,8 @@ def simulate(
     states: list[str] = []
     obs: dict[str, list[float]] = {}
     transitions: list[Transition] = []
+    results: list[CommandResult] = []
+    governor = np.zeros(n_periods, dtype=bool)
     samples: list[np.ndarray] = []
     duty = 0.0
     for k in range(n_periods):
@@ -85,14 +91,17 @@ def simulate(
         block, truth = board.run_period(duty)
         if keep_samples:
             samples.append(block)
-        record = processor.process(block[:cutoff], k, t0)
         t_control = t0 + t_control_offset
-        due: list[Command] = []
+        due: list[str] = []
         while ci < len(pending) and pending[ci][0] <= t_control:
-            due.append(pending[ci][1])
+            cmd = pending[ci][1]
+            due.append(cmd.value if isinstance(cmd, Command) else str(cmd))
             ci += 1
-        out = controller.step(record, tuple(due))
+        out = pipeline.period(block[:cutoff], k, t0, due)
+        record = out.record
         duty = out.duty
+        results.extend(out.results)
+        governor[k] = out.governor_active
         w = truth.wire
         cols["t_s"][k] = t0
         cols["duty"][k] = truth.ticks_on / board.samples_per_period
@@ -121,6 +130,9 @@ def simulate(
         state=states,
         observables={name: np.asarray(v, dtype=float) for name, v in obs.items()},
         transitions=transitions,
+        faults=list(pipeline.faults_seen),
+        command_results=results,
+        governor_active=governor,
         period_s=board.period_s,
         **cols,
     )

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 from smad.chain.faults import FaultSpec
 
@@ -16,3 +18,18 @@ class Scenario:
     chamber_phase: float = 0.0                             # bang-bang phase, 0..1
     ambient_ramp_c_s: float = 0.0                          # a steady drift on top (robustness runs)
     faults: tuple[FaultSpec, ...] = field(default_factory=tuple)
+
+
+def scenario_from_config(cfg: Mapping[str, Any]) -> Scenario:
+    """The steady conditions the config describes: chamber setpoint and the hanging load."""
+    from smad.sim.board import nominal_stress_to_mass_kg  # board imports this module
+
+    load = cfg["plant"]["load"]
+    mass_kg = load["cage_mass_kg"] + load["added_mass_kg"]
+    # Scenario stresses are quoted for the thesis's wire (the board converts back to the mass).
+    stress_mpa = mass_kg / nominal_stress_to_mass_kg(1.0)
+    return Scenario(
+        tamb_c=cfg["environment"]["chamber"]["setpoint_c"],
+        stress_mpa=stress_mpa,
+        chamber_phase=cfg["board"]["virtual"]["chamber_phase"],
+    )

@@ -1,0 +1,72 @@
+"""The Board interface: everything above it (runtime, daemon) is the same for every backend.
+
+A board samples at 5 kHz, sequence-numbers and timestamps every sample, runs the PWM, and applies
+one duty per PWM period. The host sends the duty for period k+1 while period k runs; a board that
+gets no valid duty for `max_stale_periods` periods drives duty 0 and latches (fail-safe) until the
+host re-arms it. The host reads samples in batches; it never has to meet a per-sample deadline.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+
+class BoardError(RuntimeError):
+    """The board cannot be opened or talked to (names the port/channel and what failed)."""
+
+
+@dataclass(frozen=True)
+class BoardInfo:
+    name: str
+    protocol_version: int
+    sample_hz: int
+    pwm_hz: int
+    capabilities: tuple[str, ...] = ()
+
+    @property
+    def samples_per_period(self) -> int:
+        return self.sample_hz // self.pwm_hz
+
+
+@dataclass
+class BoardStatus:
+    failsafe: bool = False
+    failsafe_reason: str = ""
+    stale_periods: int = 0               # consecutive periods run without a fresh duty
+    counters: dict[str, int] = field(default_factory=dict)   # crc errors, dropped frames, ...
+
+
+class Board(Protocol):
+    def open(self) -> BoardInfo:
+        """Connect, identify and configure. Raises BoardError naming what failed."""
+        ...
+
+    def start(self) -> int:
+        """Start sampling and PWM (duty 0). Returns the host monotonic_ns at which period 0 starts."""
+        ...
+
+    def read(self, timeout_s: float) -> np.ndarray:
+        """The next batch of samples (SAMPLE_DTYPE), empty after timeout_s without data."""
+        ...
+
+    def set_duty(self, period_index: int, duty: float) -> None:
+        """Duty (0..1) for PWM period `period_index`; doubles as the heartbeat."""
+        ...
+
+    def failsafe(self, reason: str) -> None:
+        """Ask the board to drive duty 0 and latch now."""
+        ...
+
+    def rearm(self) -> None:
+        """Clear a latched fail-safe; the board resumes only on duties sent after this."""
+        ...
+
+    def status(self) -> BoardStatus:
+        ...
+
+    def close(self) -> None:
+        """Duty 0, stop streaming, release the port. Idempotent."""
+        ...

@@ -1,0 +1,290 @@
+"""`smad run` (the daemon), `smad demo` (a guided tour on the virtual board), `smad bench loop`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from smad.chain.faults import FAULT_NAMES, FaultSpec
+from smad.cli import config_from_args, group
+
+RUN_EPILOG = """\
+The daemon runs in the foreground until SIGTERM/SIGINT or `smad shutdown`. From a second
+terminal:
+  smad status          what the wire is doing and why
+  smad arm             preheat to the resistance peak, then hold it primed
+  smad actuate         actuate (60 C/s ramp); smad release cools down
+  smad watch           live view (state, T_amb, R_sma, T~, T_ref, duty, loop timing)
+  smad fault-clear     after a fault, once its cause is gone: back to IDLE
+Every session records to HDF5 (recording.directory) unless --no-record.
+
+Fault injection (virtual board): --inject wire_break@30 --inject link_cut@45 ...
+  names: """ + ", ".join(FAULT_NAMES) + "\n"
+
+
+def _parse_faults(items: list[str]) -> list[FaultSpec]:
+    try:
+        return [FaultSpec.parse(x) for x in items]
+    except ValueError as exc:
+        raise SystemExit(f"smad: --inject: {exc}") from None
+
+
+def _make_recorder_factory(cfg: dict[str, Any], observable_names: tuple[str, ...]):
+    from smad.runtime.recorder import Recorder, recording_dir, recording_path
+
+    directory = recording_dir(cfg["recording"]["directory"])
+
+    def factory(label: str | None) -> Any:
+        rec = Recorder.from_config(cfg, recording_path(directory, label), observable_names)
+        return rec.start()
+
+    return factory
+
+
+def run_daemon(args: argparse.Namespace) -> int:
+    from smad.board.base import BoardError
+    from smad.board.factory import make_board
+    from smad.control.registry import make_controller
+    from smad.daemon.notify import Notifier
+    from smad.daemon.server import ServerError, server_from_config
+    from smad.logging import configure_logging, get_logger, shutdown_logging
+    from smad.runtime.service import Runtime
+
+    cfg = config_from_args(args)
+    daemon_cfg = cfg["daemon"]
+    fmt = daemon_cfg["log_format"]
+    configure_logging(daemon_cfg["log_level"], None if fmt == "auto" else fmt == "json")
+    log = get_logger("smad.run")
+    faults = _parse_faults(args.inject)
+    backend = args.backend or cfg["board"]["backend"]
+    if faults and backend != "virtual":
+        log.error("--inject works on the virtual board only; use `smad mockboard --inject` otherwise")
+        return 2
+    try:
+        board = make_board(cfg, backend, faults)
+        controller = make_controller(cfg, args.controller)
+    except (BoardError, ValueError, ImportError) as exc:
+        log.error("cannot start", error=str(exc))
+        return 2
+    names = tuple(getattr(controller, "OBSERVABLES", ()))
+    runtime = Runtime(
+        cfg, board, controller, log=log, notifier=Notifier(),
+        recorder_factory=_make_recorder_factory(cfg, names),
+    )
+    server = server_from_config(runtime, cfg)
+    try:
+        server.start()
+    except ServerError as exc:
+        log.error("cannot open the API socket", error=str(exc))
+        return 2
+    runtime.server = server
+    stop = threading.Event()
+
+    def _signal(signum: int, _frame: Any) -> None:
+        log.info("signal", signal=signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGTERM, _signal)
+    signal.signal(signal.SIGINT, _signal)
+    try:
+        runtime.start()
+    except BoardError as exc:
+        log.error("cannot open the board", error=str(exc))
+        server.stop()
+        return 2
+    if not args.no_record:
+        try:
+            path = runtime.start_recording(None)
+            log.info("recording", path=str(path))
+        except Exception as exc:
+            log.error("recording not started", error=str(exc))
+    log.info("daemon ready", socket=str(server.path), backend=backend, controller=controller.name)
+    deadline = time.monotonic() + args.seconds if args.seconds else None
+    rc = 0
+    while not stop.is_set() and not runtime.shutdown_requested.is_set():
+        if not runtime.loop.alive:
+            log.error("control loop died", error=repr(runtime.loop.error))
+            rc = 1
+            break
+        if deadline is not None and time.monotonic() >= deadline:
+            break
+        stop.wait(0.1)
+    runtime.stop("shutdown")
+    server.stop()
+    shutdown_logging()
+    return rc
+
+
+def _add_run(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
+    p = sub.add_parser(
+        "run", parents=[common], help="run the daemon in the foreground",
+        description="Run the smad daemon: board, 5 kHz acquisition, 25 Hz control loop, safety "
+        "supervisor, Unix-socket API and HDF5 recording.",
+        epilog=RUN_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--backend", choices=["virtual", "serial", "can"], help="override board.backend")
+    p.add_argument("--controller", help="override controller.name (priming, no-priming, ...)")
+    p.add_argument("--inject", action="append", default=[], metavar="NAME@T_S",
+                   help="inject a fault at T_S seconds of board time (virtual board; repeatable)")
+    p.add_argument("--no-record", action="store_true", help="do not record this session")
+    p.add_argument("--seconds", type=float, default=0.0, help="stop after this long (0 = run until told)")
+    p.set_defaults(func=run_daemon)
+
+
+# ------------------------------------------------------------------ smad demo
+def actuation_delay_from_recording(path: Path) -> float:
+    """t_AD (Fig. 7.4) of the last actuation in a recording: its transition event to ACTUATE."""
+    from smad.experiments.metrics import actuation_delay_s
+    from smad.runtime.recorder import read_recording
+
+    rec = read_recording(path)
+    starts = [e["t_s"] for e in rec.events
+              if e["kind"] == "transition" and isinstance(e["data"], dict) and e["data"].get("to") == "ACTUATE"]
+    if not starts:
+        return float("nan")
+    return actuation_delay_s(rec.periods["t_s"], rec.periods["resistance_ohm"], starts[-1])
+
+
+def _wait_for_socket(path: Path, proc: subprocess.Popen, timeout_s: float) -> None:
+    from smad.daemon.client import Client, ClientError
+
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if proc.poll() is not None:
+            raise SystemExit(f"smad demo: the daemon exited early (code {proc.returncode})")
+        if path.exists():
+            try:
+                with Client(path, timeout_s=2.0) as c:
+                    if c.request("status").get("state") not in (None, "STARTING"):
+                        return
+            except ClientError:
+                pass
+        time.sleep(0.05)
+    raise SystemExit(f"smad demo: the daemon did not come up within {timeout_s:.0f} s")
+
+
+def _wait_state(client: Any, wanted: str, timeout_s: float) -> dict[str, Any]:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        st = client.request("status")
+        if st.get("state") == wanted:
+            return st
+        if st.get("state") == "FAULT":
+            raise SystemExit(f"smad demo: FAULT: {st.get('fault')}")
+        time.sleep(0.04)
+    raise SystemExit(f"smad demo: state {wanted} not reached within {timeout_s:.0f} s")
+
+
+def demo(args: argparse.Namespace) -> int:
+    from smad.daemon.client import Client
+
+    workdir = Path(tempfile.mkdtemp(prefix="smad-demo-"))
+    sock = workdir / "smad.sock"
+    rec_dir = Path(args.out).resolve() if args.out else workdir
+    cmd = [sys.executable, "-m", "smad.cli", "run", "--backend", "virtual",
+           "--set", f"daemon.socket_path={sock}", "--set", f"recording.directory={rec_dir}"]
+    for f in args.config:
+        cmd += ["--config", f]
+    for s in args.sets:
+        cmd += ["--set", s]
+    env = dict(os.environ, SMAD_LOG_FORMAT="json")
+    log_path = workdir / "daemon.log"
+    with open(log_path, "w") as log_file:
+        proc = subprocess.Popen(cmd, stdout=log_file, stderr=log_file, env=env)
+        try:
+            _wait_for_socket(sock, proc, 20.0)
+            with Client(sock, timeout_s=5.0) as c:
+                print("daemon up on the virtual board; arming (preheat to the resistance peak) ...")
+                c.request("arm")
+                st = _wait_state(c, "MAINTAIN", 30.0)
+                print(f"primed: T_peak estimate {st.get('t_peak_c'):.1f} C, holding T_ref {st.get('t_ref_c'):.1f} C "
+                      f"at T_amb {st.get('tamb_c'):.1f} C; holding for {args.hold_s:.0f} s")
+                time.sleep(args.hold_s)
+                res = c.request("actuate")
+                print(f"actuate at period {res.get('period_index')} ...")
+                time.sleep(args.actuate_s)
+                c.request("release")
+                time.sleep(0.5)
+                rec = c.request("record-stop")
+                path = Path(rec["path"])
+                c.request("shutdown")
+            proc.wait(timeout=10)
+        finally:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+                proc.wait(timeout=10)
+    t_ad = actuation_delay_from_recording(path)
+    print(f"actuation delay t_AD = {t_ad:.2f} s (first resistance peak after the command, Fig. 7.4)")
+    print(f"recording: {path}")
+    print(f"  smad plot {path}     # a PNG of the run in the manner of Fig. 7.1")
+    return 0 if proc.returncode == 0 else 1
+
+
+# ------------------------------------------------------------------ smad bench loop
+def bench_loop(args: argparse.Namespace) -> int:
+    from smad.board.virtual import VirtualBoard
+    from smad.control.registry import make_controller
+    from smad.runtime.service import Runtime
+    from smad.sim.scenario import scenario_from_config
+
+    cfg = config_from_args(args)
+    board = VirtualBoard(cfg, scenario_from_config(cfg))
+    runtime = Runtime(cfg, board, make_controller(cfg, "priming"))
+    cpu0, wall0 = time.process_time(), time.monotonic()
+    runtime.start()
+    time.sleep(0.3)
+    runtime.command("arm", {})
+    time.sleep(max(0.0, args.seconds - 0.3))
+    runtime.stop("bench done")
+    cpu_s, wall_s = time.process_time() - cpu0, time.monotonic() - wall0
+    timing = runtime.loop.timing.summary()
+    board_cpu_s = board.cpu_s
+    result = {
+        "seconds": round(wall_s, 2),
+        "lateness_us": {
+            "p50": timing.get("lateness_p50_us"), "p99": timing.get("lateness_p99_us"),
+            "p999": timing.get("lateness_p999_us"), "max": timing.get("lateness_max_us"),
+        },
+        "compute_us": {"mean": timing.get("compute_mean_us"), "max": timing.get("compute_max_us")},
+        "periods": timing.get("periods"),
+        "sample_gaps": runtime.acq.stats.lost,
+        "missed_periods": timing.get("missed_periods"),
+        "late_windows": timing.get("late_windows"),
+        "cpu_pct": round(100.0 * cpu_s / wall_s, 1),
+        "cpu_pct_without_virtual_board": round(100.0 * (cpu_s - board_cpu_s) / wall_s, 1),
+        "final_state": runtime.pipeline.state.value,
+        "goal": {"p99_us": 1000, "max_us": 5000, "sample_gaps": 0, "missed_periods": 0, "cpu_pct": 25},
+    }
+    print(json.dumps(result) if args.json else json.dumps(result, indent=2))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
+    bench = group(sub, "bench", "benchmarks: print figures, never pass/fail")
+    _add_run(sub, common)
+    d = sub.add_parser(
+        "demo", parents=[common], help="start a daemon on the virtual board, prime, actuate, report t_AD",
+        description="A guided tour: starts `smad run` on the virtual board in a subprocess, arms, "
+        "waits until the wire is primed, holds, actuates, prints t_AD and the recording's path, stops.",
+    )
+    d.add_argument("--hold-s", type=float, default=5.0, help="seconds to hold primed before actuating")
+    d.add_argument("--actuate-s", type=float, default=3.0, help="seconds of actuation before release")
+    d.add_argument("--out", help="directory for the recording (default: a temporary directory)")
+    d.set_defaults(func=demo)
+    b = bench.add_parser(
+        "loop", parents=[common], help="25 Hz loop timing on the virtual board in wall-clock time",
+        description="Run the daemon's runtime on the virtual board (armed, priming) and report the "
+        "control loop's lateness percentiles, sample gaps, missed periods and CPU use.",
+    )
+    b.add_argument("--seconds", type=float, default=20.0)
+    b.add_argument("--json", action="store_true")
+    b.set_defaults(func=bench_loop)

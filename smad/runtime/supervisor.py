@@ -1,0 +1,196 @@
+"""The safety supervisor: runs every control period, independent of the controller.
+
+It looks only at measured signals, the controller's published observables and the runtime's own
+health figures, and answers one question: is it safe to heat in the next period? On any fault the
+runtime drives duty 0 in the same period, latches FAULT with the reason, logs and records it.
+`still_present` re-checks a fault's condition so fault-clear succeeds only once it is gone.
+The I2t governor is not a fault: it caps the duty so the mean power over a window stays bounded.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from smad.control.base import State
+from smad.processing.record import PeriodRecord
+
+# name -> what clears it (shown by `smad status`)
+CLEAR_HINTS: dict[str, str] = {
+    "wire_break": "check the wire and its terminals; fault-clear once R_sma reads in range again",
+    "wire_short": "check for a short across the wire; fault-clear once R_sma reads in range again",
+    "adc_saturation": "a channel is pinned at ADC full scale: check the V_s divider/amplifier wiring",
+    "supply_out_of_range": "check the heating supply; fault-clear once V_s is back in range",
+    "thermocouple": "check the thermocouple and its conditioner; fault-clear once T_amb reads sane",
+    "overtemperature": "the wire-temperature estimate exceeded its limit; let it cool, then fault-clear",
+    "sample_loss": "samples were lost: check the link; fault-clear once samples flow without gaps",
+    "deadline_miss": "the control loop missed deadlines: check CPU load / RT settings, then fault-clear",
+    "board_failsafe": "the board latched its fail-safe; fault-clear re-arms it",
+    "comm_lost": "no samples from the board: check the link/cable; fault-clear once samples flow",
+    "unintended_actuation": "R_sma fell while T_ref was steady (the wire started to actuate); "
+    "check load/ambient, then fault-clear",
+    "controller": "the controller faulted itself; see the reason, then fault-clear",
+}
+
+
+@dataclass(frozen=True)
+class Fault:
+    name: str
+    reason: str
+    values: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def clear_hint(self) -> str:
+        return CLEAR_HINTS.get(self.name, "fault-clear once the condition is gone")
+
+
+@dataclass(frozen=True)
+class LoopHealth:
+    lost_samples: int            # samples of this period's window that never arrived
+    missed_in_row: int           # consecutive control periods that started late beyond tolerance
+    board_failsafe: bool
+    board_failsafe_reason: str
+    since_last_sample_ms: float
+
+
+class Supervisor:
+    def __init__(self, cfg: Mapping[str, Any]) -> None:
+        sup = cfg["supervisor"]
+        wire = cfg["controller"]["model"]["wire"]
+        res = cfg["controller"]["model"]["resistance"]
+        # R thresholds are for the 28.3 cm wire; scale them with the wire the model describes
+        scale = (wire["length_m"] / res["reference_length_m"]) * (
+            res["reference_diameter_m"] / wire["diameter_m"]
+        ) ** 2
+        self.r_min = sup["resistance_min_ohm"] * min(scale, 1.0)
+        self.r_max = sup["resistance_max_ohm"] * max(scale, 1.0)
+        self.v_min, self.v_max = sup["supply_min_v"], sup["supply_max_v"]
+        self.tamb_min, self.tamb_max = sup["tamb_min_c"], sup["tamb_max_c"]
+        self.t_max = sup["wire_temp_max_c"]
+        self.max_lost = sup["max_lost_samples_per_period"]
+        self.max_missed = cfg["runtime"]["max_missed_deadlines"]
+        self.comm_timeout_ms = cfg["board"]["comm_timeout_ms"]
+        period_s = 1.0 / cfg["rates"]["pwm_hz"]
+        self.fall_ohm = sup["unintended_fall_ohm"]
+        self.tref_steady_c = sup["unintended_tref_steady_c"]
+        n_window = max(2, round(sup["unintended_window_s"] / period_s) + 1)
+        self._window: deque[tuple[float, float]] = deque(maxlen=n_window)
+        self.period_s = period_s
+        n_energy = max(1, round(sup["energy_window_s"] / period_s))
+        self._energy: deque[float] = deque(maxlen=n_energy)
+        self._energy_sum_j = 0.0
+        self.p_sustained_w = sup["sustained_power_max_w"]
+        self.governor_active = False
+
+    def reset(self) -> None:
+        self._window.clear()
+
+    def check(
+        self, record: PeriodRecord, state: State, observables: Mapping[str, float], health: LoopHealth
+    ) -> Fault | None:
+        """The first fault present in this period, or None."""
+        if health.board_failsafe:
+            return Fault("board_failsafe", f"board fail-safe: {health.board_failsafe_reason}")
+        if health.since_last_sample_ms > self.comm_timeout_ms or record.samples_total == 0:
+            return Fault("comm_lost", f"no samples for {health.since_last_sample_ms:.0f} ms",
+                         {"since_last_sample_ms": health.since_last_sample_ms})
+        if health.lost_samples > self.max_lost:
+            return Fault("sample_loss", f"{health.lost_samples} samples of this period were lost",
+                         {"lost_samples": float(health.lost_samples)})
+        if health.missed_in_row >= self.max_missed:
+            return Fault("deadline_miss", f"{health.missed_in_row} control deadlines missed in a row",
+                         {"missed_in_row": float(health.missed_in_row)})
+        fault = self.signal_fault(record)
+        if fault is not None:
+            return fault
+        t_est = observables.get("t_est_c", math.nan)
+        if t_est > self.t_max:
+            return Fault("overtemperature", f"estimated wire temperature {t_est:.0f} C > {self.t_max:.0f} C",
+                         {"t_est_c": t_est})
+        return self._unintended(record, state, observables)
+
+    def signal_fault(self, record: PeriodRecord) -> Fault | None:
+        sat = record.adc_saturated
+        r, v = record.resistance_ohm, record.supply_v
+        if sat & 4 or not (self.tamb_min <= record.tamb_c <= self.tamb_max):
+            return Fault("thermocouple", f"T_amb reads {record.tamb_c:.1f} C (open or out of range)",
+                         {"tamb_c": record.tamb_c})
+        if record.samples_used == 0:
+            return None  # nothing measured this period (duty 0): R and V_s have nothing to say
+        if sat & 2:
+            return Fault("adc_saturation", "the V_s channel is at ADC full scale", {"supply_v": v})
+        if not (self.v_min <= v <= self.v_max) or math.isnan(r):
+            return Fault("supply_out_of_range", f"V_s = {v:.2f} V outside [{self.v_min}, {self.v_max}] V",
+                         {"supply_v": v})
+        if sat & 1 or r > self.r_max:
+            return Fault("wire_break", f"R_sma = {r:.3f} ohm above {self.r_max:.2f} ohm or V_d saturated",
+                         {"resistance_ohm": r})
+        if r < self.r_min:
+            return Fault("wire_short", f"R_sma = {r:.3f} ohm below {self.r_min:.2f} ohm",
+                         {"resistance_ohm": r})
+        return None
+
+    def _unintended(self, record: PeriodRecord, state: State, obs: Mapping[str, float]) -> Fault | None:
+        t_ref = obs.get("t_ref_c", math.nan)
+        r = record.resistance_ohm
+        if state is not State.MAINTAIN or math.isnan(r) or math.isnan(t_ref):
+            self._window.clear()
+            return None
+        self._window.append((r, t_ref))
+        if len(self._window) < self._window.maxlen:
+            return None
+        r0 = self._window[0][0]
+        refs = [w[1] for w in self._window]
+        if max(refs) - min(refs) <= self.tref_steady_c and r0 - r > self.fall_ohm:
+            return Fault(
+                "unintended_actuation",
+                f"R_sma fell {1e3 * (r0 - r):.0f} mOhm in {len(self._window) * self.period_s:.1f} s "
+                f"with T_ref steady at {t_ref:.1f} C",
+                {"r_fall_ohm": r0 - r, "t_ref_c": t_ref},
+            )
+        return None
+
+    def still_present(self, fault: Fault, record: PeriodRecord | None, health: LoopHealth) -> bool:
+        """Whether the condition behind `fault` still shows in this record / these health figures.
+
+        Signal faults need a measuring record: the runtime gets one from a single minimum-duty probe
+        period that fault-clear requests, so a wire that is still broken is never declared clear.
+        """
+        if fault.name == "comm_lost":
+            return health.since_last_sample_ms > self.comm_timeout_ms
+        if fault.name == "sample_loss":
+            return health.lost_samples > self.max_lost
+        if fault.name in ("board_failsafe", "deadline_miss", "unintended_actuation", "controller",
+                          "overtemperature"):
+            return False  # events, not conditions: clearing re-arms and restarts from IDLE
+        if record is None:
+            return True
+        again = self.signal_fault(record)
+        if fault.name == "thermocouple" or record.samples_used > 0:
+            return again is not None
+        return True
+
+    def govern(self, duty: float, record: PeriodRecord) -> float:
+        """The I2t governor: the duty allowed so the windowed mean power stays <= the cap."""
+        r, v = record.resistance_ohm, record.supply_v
+        if duty <= 0.0 or not (r > 0.0) or not (v > 0.0) or self.p_sustained_w <= 0.0:
+            self._push_energy(0.0)
+            return max(duty, 0.0)
+        full_power_w = v * v / r
+        budget_j = self.p_sustained_w * self.period_s * self._energy.maxlen
+        full = len(self._energy) == self._energy.maxlen
+        used_j = self._energy_sum_j - (self._energy[0] if full else 0.0)
+        allowed_w = max(0.0, (budget_j - used_j) / self.period_s)
+        capped = min(duty, allowed_w / full_power_w)
+        self.governor_active = capped < duty
+        self._push_energy(capped * full_power_w * self.period_s)
+        return capped
+
+    def _push_energy(self, energy_j: float) -> None:
+        if len(self._energy) == self._energy.maxlen:
+            self._energy_sum_j -= self._energy[0]
+        self._energy.append(energy_j)
+        self._energy_sum_j += energy_j

@@ -17,8 +17,10 @@ class Adc:
 
     def convert(self, volts: np.ndarray) -> np.ndarray:
         """Volts at the input pin -> int16 codes (rounded, clipped at +-full scale)."""
-        codes = np.rint(volts * (self.gain_error * self.codes_per_v))
-        np.clip(codes, -self.full_scale - 1, self.full_scale, out=codes)
+        codes = volts * (self.gain_error * self.codes_per_v)
+        np.rint(codes, out=codes)
+        np.maximum(codes, -self.full_scale - 1, out=codes)
+        np.minimum(codes, self.full_scale, out=codes)
         return codes.astype(np.int16)
 
 

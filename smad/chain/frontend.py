@@ -57,6 +57,7 @@ class FrontEnd:
         self.idx = np.arange(n_samples)
         self.t_offsets = self.idx * self.dt_s
         self._noise = np.empty((0, 3, n_samples))
+        self._noise_scale = np.array([self.vs_noise, self.vd_noise, self.tc_noise_v])[:, None]
         self._noise_i = 0
         self._tc_held: float | None = None
         self.analog = np.zeros((3, n_samples))
@@ -71,8 +72,10 @@ class FrontEnd:
         return self.supply_v * (SAG_FRACTION if "supply_sag" in faults else 1.0)
 
     def _next_noise(self) -> np.ndarray:
+        """Per-sample noise of (V_s at the ADC, V_d at the amplifier input, thermocouple output)."""
         if self._noise_i >= len(self._noise):
             self._noise = self.rng.standard_normal((_NOISE_PERIODS, 3, self.n))
+            self._noise *= self._noise_scale
             self._noise_i = 0
         out = self._noise[self._noise_i]
         self._noise_i += 1
@@ -99,7 +102,7 @@ class FrontEnd:
         """Fill block's gate/code/encoder fields for one period (seq and t_us are the board's)."""
         emf = self.supply_emf(faults)
         analog = self.analog
-        analog.fill(0.0)
+        np.copyto(analog, self._next_noise())
         vs, vd, tc = analog[0], analog[1], analog[2]
         if n_on > 0 and emf > 0.0:
             r = r_on_ohm
@@ -107,30 +110,35 @@ class FrontEnd:
                 r = np.full(n_on, OPEN_WIRE_OHM)
             elif "wire_short" in faults:
                 r = np.full(n_on, SHORT_RESIDUAL_OHM)
-            e = emf + self.ripple_v * np.sin(self.ripple_w * (t0_s + self.t_offsets[:n_on]))
-            leg = self.r_o + r
-            v_bridge = e * leg / (self.source_ohm + leg)
-            if "wire_break" in faults:
-                v_bridge = e  # only the 26 kohm known leg conducts: no droop
-            vs[:n_on] = v_bridge
-            vd[:n_on] = (r / leg - self.b) * v_bridge
+            e: np.ndarray | float = emf
+            if self.ripple_v > 0.0:
+                e = np.sin(self.t_offsets[:n_on] * self.ripple_w + t0_s * self.ripple_w)
+                e *= self.ripple_v
+                e += emf
+            leg = r + self.r_o
+            # an open wire leaves only the 26 kohm known leg conducting: no droop
+            droop = np.ones(n_on) if "wire_break" in faults else leg / (leg + self.source_ohm)
+            v_bridge = droop * e
+            v_d = r / leg
+            v_d -= self.b
+            v_d *= v_bridge
             k = min(len(self.transient_weight), n_on)
             if k:
                 w = self.transient_weight[:k]
-                vs[:k] *= 1.0 - self.vs_sag * w
-                vd[:k] += self.vd_kick * w
-        noise = self._next_noise()
-        vd += self.vd_noise * noise[1]
+                v_bridge[:k] *= 1.0 - self.vs_sag * w
+                v_d[:k] *= 1.0 - self.vs_sag * w
+                v_d[:k] += self.vd_kick * w
+            vs[:n_on] += v_bridge * (1.0 if "adc_saturation" in faults else self.vs_div)
+            vd[:n_on] += v_d
         # single-supply amplifier: clips at 0 V and at the rail, then the fail-safe divider
-        np.clip(vd * self.vd_gain, 0.0, self.vd_rail, out=vd)
+        vd *= self.vd_gain
+        np.maximum(vd, 0.0, out=vd)
+        np.minimum(vd, self.vd_rail, out=vd)
         vd *= self.vd_div
-        vs *= 1.0 if "adc_saturation" in faults else self.vs_div
-        vs += self.vs_noise * noise[0]
         if "thermocouple_open" in faults:
             tc.fill(_THERMOCOUPLE_OPEN_V)
         else:
-            tc_v = (self.thermocouple_reading_c(tamb_c) + self.tc_offset) / self.tc_c_per_v
-            np.add(tc_v, self.tc_noise_v * noise[2], out=tc)
+            tc += (self.thermocouple_reading_c(tamb_c) + self.tc_offset) / self.tc_c_per_v
         codes = self.adc.convert(analog)
         block["vs_code"] = codes[0]
         block["vd_code"] = codes[1]

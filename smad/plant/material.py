@@ -101,8 +101,10 @@ class WireModel:
 
     # ---- phase fraction (5.12) with the sign of DESIGN.md section 5: falls 1 -> 0 on heating
     def martensite_fraction(self, temp_c: Any, stress_mpa: Any, shift_c: float = 0.0) -> Any:
-        x = self.a_per_c * (temp_c - self.b_c_per_mpa * stress_mpa - self.c_c + shift_c)
-        return 1.0 / (1.0 + np.exp(np.clip(x, -60.0, 60.0)))
+        # 1/(1+e^x) written as (1 - tanh(x/2))/2: the same curve, and it cannot overflow
+        half_a = 0.5 * self.a_per_c
+        x_half = temp_c * half_a + half_a * (shift_c - self.b_c_per_mpa * stress_mpa - self.c_c)
+        return 0.5 - 0.5 * np.tanh(x_half)
 
     def martensite_fraction_scalar(self, temp_c: float, stress_mpa: float, shift_c: float = 0.0) -> float:
         """martensite_fraction for plain floats, without numpy's per-call overhead."""

@@ -49,7 +49,7 @@ class WirePlant:
             self.model.martensite_fraction_scalar(initial_temp_c, stress_mpa),
         )
         self.last_power_w = 0.0
-        self.broken = False
+        self._ticks = np.arange(4096, dtype=np.float64)
 
     # the major loop: heating (M->A) branch and the cooling (A->M) branch shifted down
     def _xi_heat(self, temp_c: Any, stress_mpa: float) -> Any:
@@ -58,15 +58,25 @@ class WirePlant:
     def _xi_cool(self, temp_c: Any, stress_mpa: float) -> Any:
         return self.model.martensite_fraction(temp_c, stress_mpa, shift_c=self.cooling_shift_c)
 
-    def _clamp_xi(self, xi: Any, temp_c: np.ndarray, stress_mpa: float) -> np.ndarray:
-        # Play-type hysteresis: xi only moves when pushed by a branch. Exact on monotonic T segments.
-        cool = self._xi_cool(temp_c, stress_mpa)
-        return np.minimum(np.maximum(xi, cool), self._xi_heat(temp_c, stress_mpa))
-
     def _clamp_xi_scalar(self, xi: float, temp_c: float, stress_mpa: float) -> float:
         m = self.model
         cool = m.martensite_fraction_scalar(temp_c, stress_mpa, self.cooling_shift_c)
         return min(max(xi, cool), m.martensite_fraction_scalar(temp_c, stress_mpa))
+
+    def _resistance_array(self, temp_c: np.ndarray, stress_mpa: float, xi_m: np.ndarray) -> np.ndarray:
+        # (5.6)-(5.8) regrouped as R_A(T) + xi (R_M(T) - R_A(T)), both linear in T: fewer array ops
+        m = self.model
+        k = m.resistance_scale
+        a0 = k * (m.r0a_ohm - m.t0a_c * m.dra_dt_ohm_c + stress_mpa * m.dra_dstress_ohm_mpa)
+        m0 = k * (m.r0m_ohm - m.t0m_c * m.drm_dt_ohm_c + stress_mpa * m.drm_dstress_ohm_mpa)
+        a1, m1 = k * m.dra_dt_ohm_c, k * m.drm_dt_ohm_c
+        diff = temp_c * (m1 - a1)
+        diff += m0 - a0
+        diff *= xi_m
+        out = temp_c * a1
+        out += a0
+        out += diff
+        return out
 
     def _resistance_scalar(self, temp_c: float, stress_mpa: float, xi_m: float) -> float:
         m = self.model
@@ -110,10 +120,15 @@ class WirePlant:
         rate = dt_s * conductance / capacity
 
         if n_on > 0:
-            decay = np.exp(-rate * np.arange(n_on))
-            temp_on = t_inf + (t0 - t_inf) * decay
-            xi_on = self._clamp_xi(xi0, temp_on, stress_mpa)
-            r_on = m.resistance_ohm(temp_on, stress_mpa, xi_on)
+            temp_on = np.exp(self._ticks[:n_on] * -rate)
+            temp_on *= t0 - t_inf
+            temp_on += t_inf
+            # T is monotonic over the ON window, so only one branch of the loop can move xi
+            if t_inf >= t0:
+                xi_on = np.minimum(self._xi_heat(temp_on, stress_mpa), xi0)
+            else:
+                xi_on = np.maximum(self._xi_cool(temp_on, stress_mpa), xi0)
+            r_on = self._resistance_array(temp_on, stress_mpa, xi_on)
             t_off = t_inf + (t0 - t_inf) * math.exp(-rate * n_on)
             xi_off = self._clamp_xi_scalar(xi0, t_off, stress_mpa)
         else:

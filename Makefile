@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/smad sim trial
+	$(BIN)/smad run --backend virtual
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -1,15 +1,18 @@
-"""The analogue front end of Appendix A, one PWM period of 5 kHz samples per call.
+"""The analogue front end of Appendix A, one PWM period of 5 kHz samples per call, for a batch of
+independent boards (rows) at once.
 
 Per sample, all vectorised: supply EMF with ripple and droop through the source resistance, the
 bridge (A.1), the V_d differential amplifier x220 with single-supply clipping at 0 and the 12 V rail
 followed by the 0.793 divider, the V_s/2 buffer, the thermocouple conditioner (A.3), the MOSFET
 turn-on transient on the first ON samples, sensor noise, the ADC. The encoder is read once a period.
+Each row draws its noise from its own generator, so a trial's samples do not depend on which
+other trials share its batch.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -20,12 +23,50 @@ from smad.chain.faults import OPEN_WIRE_OHM, SAG_FRACTION, SHORT_RESIDUAL_OHM
 
 _NOISE_PERIODS = 64
 _THERMOCOUPLE_OPEN_V = 11.0  # up-scale burnout drive, beyond the ADC's range
+_NO_FAULTS: frozenset[str] = frozenset()
 
 
-class FrontEnd:
+_TABLE_SIZE = 1 << 20
+_TABLE: np.ndarray | None = None
+
+
+def _noise_table() -> np.ndarray:
+    """A fixed table of standard normals shared by every board in the process (8 MB, built once)."""
+    global _TABLE
+    if _TABLE is None:
+        _TABLE = np.random.default_rng(0x5A1D).standard_normal(_TABLE_SIZE)
+    return _TABLE
+
+
+class _NoisePool:
+    """Per-sample noise of one board: (V_s at the ADC, V_d at the amp input, thermocouple).
+
+    Drawing 600 normals a period costs more than all the physics, so each period reads a window
+    of a shared table at an offset this board's generator draws: white to the processor, and still
+    a function of the board's seed alone.
+    """
+
+    def __init__(self, rng: np.random.Generator, scale: np.ndarray, n: int) -> None:
+        self.table = _noise_table()
+        self.scale, self.n = scale, n
+        self.rng = rng
+        self.offsets = np.empty(0, dtype=np.int64)
+        self.i = 0
+
+    def next(self) -> np.ndarray:
+        if self.i >= len(self.offsets):
+            self.offsets = self.rng.integers(0, _TABLE_SIZE - 3 * self.n, size=_NOISE_PERIODS * 4)
+            self.i = 0
+        off = int(self.offsets[self.i])
+        self.i += 1
+        return self.table[off:off + 3 * self.n].reshape(3, self.n) * self.scale
+
+
+class FrontEndBatch:
     def __init__(self, chain: Mapping[str, Any], env: Mapping[str, Any], n_samples: int,
-                 sample_hz: float, rng: np.random.Generator) -> None:
+                 sample_hz: float, rngs: Sequence[np.random.Generator]) -> None:
         self.n = n_samples
+        self.rows = len(rngs)
         self.dt_s = 1.0 / sample_hz
         bridge = chain["bridge"]
         self.r_o = bridge["r_o_ohm"]
@@ -37,13 +78,10 @@ class FrontEnd:
         self.vd_gain = chain["vd_amp_gain"]
         self.vd_div = chain["vd_divider_ratio"]
         self.vd_rail = chain["vd_rail_v"]
-        self.vd_noise = chain["vd_noise_v"]
         self.vs_div = chain["vs_divider_ratio"]
-        self.vs_noise = chain["vs_noise_v"]
         tc = chain["thermocouple"]
         self.tc_offset = tc["offset_c"]
         self.tc_c_per_v = tc["c_per_v"]
-        self.tc_noise_v = tc["noise_c"] / tc["c_per_v"]
         self.counts_per_mm = chain["encoder_counts_per_mm"]
         mos = chain["mosfet"]
         k = min(mos["transient_samples"], n_samples)
@@ -53,14 +91,12 @@ class FrontEnd:
         self.vd_kick = mos["transient_vd_kick_v"]
         self.staircase_c = env["thermocouple_staircase_c"]
         self.adc = Adc(chain["adc"])
-        self.rng = rng
-        self.idx = np.arange(n_samples)
-        self.t_offsets = self.idx * self.dt_s
-        self._noise = np.empty((0, 3, n_samples))
-        self._noise_scale = np.array([self.vs_noise, self.vd_noise, self.tc_noise_v])[:, None]
-        self._noise_i = 0
-        self._tc_held: float | None = None
-        self.analog = np.zeros((3, n_samples))
+        scale = np.array([chain["vs_noise_v"], chain["vd_noise_v"], tc["noise_c"] / tc["c_per_v"]])[:, None]
+        self.noise = [_NoisePool(rng, scale, n_samples) for rng in rngs]
+        self.ticks = np.arange(n_samples)
+        self.t_offsets = self.ticks * self.dt_s
+        self._tc_held = np.full(self.rows, np.nan)
+        self.analog = np.zeros((self.rows, 3, n_samples))
 
     def series_ohm(self) -> float:
         """Resistance in series with the wire in the heating path: supply source + sense resistor."""
@@ -71,79 +107,104 @@ class FrontEnd:
             return 0.0
         return self.supply_v * (SAG_FRACTION if "supply_sag" in faults else 1.0)
 
-    def _next_noise(self) -> np.ndarray:
-        """Per-sample noise of (V_s at the ADC, V_d at the amplifier input, thermocouple output)."""
-        if self._noise_i >= len(self._noise):
-            self._noise = self.rng.standard_normal((_NOISE_PERIODS, 3, self.n))
-            self._noise *= self._noise_scale
-            self._noise_i = 0
-        out = self._noise[self._noise_i]
-        self._noise_i += 1
-        return out
-
-    def thermocouple_reading_c(self, tamb_c: float) -> float:
+    def thermocouple_reading_c(self, tamb_c: np.ndarray) -> np.ndarray:
         """What the conditioner outputs for the true T_amb: optionally the 7.2 staircase."""
         if self.staircase_c <= 0.0:
             return tamb_c
-        if self._tc_held is None or abs(tamb_c - self._tc_held) >= self.staircase_c:
-            self._tc_held = tamb_c
-        return self._tc_held
+        held = self._tc_held
+        jump = ~(np.abs(tamb_c - held) < self.staircase_c)  # also true for the first (NaN) reading
+        held[jump] = tamb_c[jump]
+        return held.copy()
 
     def sample(
         self,
-        block: np.ndarray,
+        blocks: np.ndarray,
         t0_s: float,
-        n_on: int,
-        r_on_ohm: np.ndarray,
-        tamb_c: float,
-        displacement_mm: float,
-        faults: frozenset[str],
+        n_on: np.ndarray,
+        r_ohm: np.ndarray,
+        emf_v: np.ndarray,
+        tamb_c: np.ndarray,
+        displacement_mm: np.ndarray,
+        faults: Sequence[frozenset[str]] | None = None,
     ) -> None:
-        """Fill block's gate/code/encoder fields for one period (seq and t_us are the board's)."""
-        emf = self.supply_emf(faults)
+        """Fill blocks' (B, n) gate/code/encoder fields for one period (seq and t_us are the board's).
+
+        r_ohm is the wire's resistance at each sample (B, n); only ON samples reach the bridge.
+        """
         analog = self.analog
-        np.copyto(analog, self._next_noise())
-        vs, vd, tc = analog[0], analog[1], analog[2]
-        if n_on > 0 and emf > 0.0:
-            r = r_on_ohm
-            if "wire_break" in faults:
-                r = np.full(n_on, OPEN_WIRE_OHM)
-            elif "wire_short" in faults:
-                r = np.full(n_on, SHORT_RESIDUAL_OHM)
-            e: np.ndarray | float = emf
-            if self.ripple_v > 0.0:
-                e = np.sin(self.t_offsets[:n_on] * self.ripple_w + t0_s * self.ripple_w)
-                e *= self.ripple_v
-                e += emf
-            leg = r + self.r_o
-            # an open wire leaves only the 26 kohm known leg conducting: no droop
-            droop = np.ones(n_on) if "wire_break" in faults else leg / (leg + self.source_ohm)
-            v_bridge = droop * e
-            v_d = r / leg
-            v_d -= self.b
-            v_d *= v_bridge
-            k = min(len(self.transient_weight), n_on)
-            if k:
-                w = self.transient_weight[:k]
-                v_bridge[:k] *= 1.0 - self.vs_sag * w
-                v_d[:k] *= 1.0 - self.vs_sag * w
-                v_d[:k] += self.vd_kick * w
-            vs[:n_on] += v_bridge * (1.0 if "adc_saturation" in faults else self.vs_div)
-            vd[:n_on] += v_d
+        for i, pool in enumerate(self.noise):
+            analog[i] = pool.next()
+        on = self.ticks < n_on[:, None]
+        r = r_ohm
+        vs_div: float | np.ndarray = self.vs_div
+        tc_open = None
+        if faults is not None and any(faults):
+            broken = np.array(["wire_break" in f for f in faults])
+            shorted = np.array(["wire_short" in f for f in faults])
+            if broken.any() or shorted.any():
+                r = np.where(broken[:, None], OPEN_WIRE_OHM, np.where(shorted[:, None], SHORT_RESIDUAL_OHM, r))
+            vs_div = np.where(np.array(["adc_saturation" in f for f in faults]), 1.0, self.vs_div)[:, None]
+            tc_open = np.array(["thermocouple_open" in f for f in faults])
+        else:
+            broken = None
+        e = np.sin(self.t_offsets * self.ripple_w + t0_s * self.ripple_w)
+        e = e * self.ripple_v + emf_v[:, None]
+        leg = r + self.r_o
+        droop = leg / (leg + self.source_ohm)
+        if broken is not None and broken.any():
+            droop[broken] = 1.0  # only the 26 kohm known leg conducts: no droop
+        v_bridge = droop * e
+        v_bridge *= on
+        v_d = r / leg
+        v_d -= self.b
+        v_d *= v_bridge
+        k = len(self.transient_weight)
+        if k:
+            w = self.transient_weight * on[:, :k]
+            v_bridge[:, :k] *= 1.0 - self.vs_sag * w
+            v_d[:, :k] *= 1.0 - self.vs_sag * w
+            v_d[:, :k] += self.vd_kick * w
+        vs, vd, tc = analog[:, 0], analog[:, 1], analog[:, 2]
+        vs += v_bridge * vs_div
+        vd += v_d
         # single-supply amplifier: clips at 0 V and at the rail, then the fail-safe divider
         vd *= self.vd_gain
         np.maximum(vd, 0.0, out=vd)
         np.minimum(vd, self.vd_rail, out=vd)
         vd *= self.vd_div
-        if "thermocouple_open" in faults:
-            tc.fill(_THERMOCOUPLE_OPEN_V)
-        else:
-            tc += (self.thermocouple_reading_c(tamb_c) + self.tc_offset) / self.tc_c_per_v
+        tc += ((self.thermocouple_reading_c(tamb_c) + self.tc_offset) / self.tc_c_per_v)[:, None]
+        if tc_open is not None and tc_open.any():
+            tc[tc_open] = _THERMOCOUPLE_OPEN_V
         codes = self.adc.convert(analog)
-        block["vs_code"] = codes[0]
-        block["vd_code"] = codes[1]
-        block["tamb_code"] = codes[2]
-        gate = block["gate"]
-        gate[:n_on] = 1
-        gate[n_on:] = 0
-        block["enc_count"] = round(displacement_mm * self.counts_per_mm)
+        blocks["vs_code"] = codes[:, 0]
+        blocks["vd_code"] = codes[:, 1]
+        blocks["tamb_code"] = codes[:, 2]
+        blocks["gate"] = on
+        blocks["enc_count"] = np.rint(displacement_mm * self.counts_per_mm)[:, None]
+
+
+class FrontEnd:
+    """One board's front end: the single-row view of FrontEndBatch."""
+
+    def __init__(self, chain: Mapping[str, Any], env: Mapping[str, Any], n_samples: int,
+                 sample_hz: float, rng: np.random.Generator) -> None:
+        self.batch = FrontEndBatch(chain, env, n_samples, sample_hz, [rng])
+        self.n = n_samples
+
+    def series_ohm(self) -> float:
+        return self.batch.series_ohm()
+
+    def supply_emf(self, faults: frozenset[str]) -> float:
+        return self.batch.supply_emf(faults)
+
+    def sample(
+        self, block: np.ndarray, t0_s: float, n_on: int, r_on_ohm: np.ndarray, tamb_c: float,
+        displacement_mm: float, faults: frozenset[str],
+    ) -> None:
+        """Fill one block for one period; r_on_ohm is the wire's R at the n_on ON samples."""
+        r = np.full((1, self.n), 1.0)
+        r[0, :n_on] = r_on_ohm
+        self.batch.sample(
+            block.reshape(1, -1), t0_s, np.array([n_on]), r, np.array([self.supply_emf(faults)]),
+            np.array([tamb_c]), np.array([displacement_mm]), [faults],
+        )

@@ -1,15 +1,15 @@
 """The SMA wire: lumped thermal model (5.9) with Joule heating, major-loop phase fraction with
-hysteresis, resistance (5.6-5.8) and strain. Advances one PWM period per call.
+hysteresis, resistance (5.6-5.8) and strain. Advances one PWM period per call, for a batch of
+independent wires at once (rows), so a campaign can run trials in lockstep with numpy per block.
 
 Within a period the gate is ON for the first n_on ticks and OFF after, so the temperature follows
 two exponentials with piecewise-constant power; each is evaluated in closed form on the sample grid
-(numpy, no per-sample loop). The heating power uses the resistance at the start of the period: R
-moves by < 0.5 % in 40 ms even at an 80 C/s ramp.
+(no per-sample loop). The heating power uses the resistance at the start of the period: R moves
+by < 0.5 % in 40 ms even at an 80 C/s ramp. Latent heat is applied by operator splitting.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -32,124 +32,172 @@ class WireTruth:
     power_w: float             # mean electrical power into the wire over the period
 
 
-class WirePlant:
-    def __init__(self, plant_cfg: Mapping[str, Any], initial_temp_c: float, stress_mpa: float) -> None:
-        self.model = WireModel.from_config(plant_cfg)
+@dataclass(frozen=True, slots=True)
+class WireTruthRows:
+    """WireTruth for a batch: one array element per row."""
+
+    temp_c: np.ndarray
+    xi_m: np.ndarray
+    stress_mpa: np.ndarray
+    strain_pct: np.ndarray
+    length_m: np.ndarray
+    resistance_ohm: np.ndarray
+    power_w: np.ndarray
+
+    def row(self, i: int) -> WireTruth:
+        return WireTruth(
+            float(self.temp_c[i]), float(self.xi_m[i]), float(self.stress_mpa[i]), float(self.strain_pct[i]),
+            float(self.length_m[i]), float(self.resistance_ohm[i]), float(self.power_w[i]),
+        )
+
+
+class WireBatch:
+    """B wires with the same true parameters and their own state."""
+
+    def __init__(self, plant_cfg: Mapping[str, Any], initial_temp_c: np.ndarray, stress_mpa: np.ndarray) -> None:
+        self.model = m = WireModel.from_config(plant_cfg)
         phase, strain = plant_cfg["phase"], plant_cfg["strain"]
         self.cooling_shift_c = phase["cooling_shift_c"]
-        self.latent_j = plant_cfg["latent_heat_j_kg"] * self.model.mass_kg
+        self.latent_j = plant_cfg["latent_heat_j_kg"] * m.mass_kg
         self.strain_pct0 = strain["martensite_strain_pct"]
         self.strain_pct_per_mpa = strain["martensite_strain_pct_per_mpa"]
         self.austenite_modulus_mpa = strain["austenite_modulus_gpa"] * 1e3
-        self.temp_c = initial_temp_c
-        self.stress_mpa = stress_mpa
-        # A wire that starts cold sits on the cooling branch: fully martensitic below M_f.
-        self.xi_m = max(
-            self.model.martensite_fraction_scalar(initial_temp_c, stress_mpa, self.cooling_shift_c),
-            self.model.martensite_fraction_scalar(initial_temp_c, stress_mpa),
-        )
-        self.last_power_w = 0.0
+        # R = A(sigma) + a1 T + xi (D(sigma) + d1 T), (5.6)-(5.8) regrouped: fewer array operations
+        k = m.resistance_scale
+        self._a1 = k * m.dra_dt_ohm_c
+        self._d1 = k * (m.drm_dt_ohm_c - m.dra_dt_ohm_c)
+        self._a0 = k * (m.r0a_ohm - m.t0a_c * m.dra_dt_ohm_c)
+        self._d0 = k * (m.r0m_ohm - m.t0m_c * m.drm_dt_ohm_c) - self._a0
+        self._a_s = k * m.dra_dstress_ohm_mpa
+        self._d_s = k * (m.drm_dstress_ohm_mpa - m.dra_dstress_ohm_mpa)
+        self.temp_c = np.array(initial_temp_c, dtype=np.float64)
+        self.stress_mpa = np.array(stress_mpa, dtype=np.float64)
+        # A wire that starts cold is martensite (on whichever branch is higher at that temperature).
+        self.xi_m = np.maximum(self.xi_heat(self.temp_c, self.stress_mpa), self.xi_cool(self.temp_c, self.stress_mpa))
         self._ticks = np.arange(4096, dtype=np.float64)
+        self._rows = np.arange(max(1, len(self.temp_c)))
 
     # the major loop: heating (M->A) branch and the cooling (A->M) branch shifted down
-    def _xi_heat(self, temp_c: Any, stress_mpa: float) -> Any:
+    def xi_heat(self, temp_c: np.ndarray, stress_mpa: np.ndarray) -> np.ndarray:
         return self.model.martensite_fraction(temp_c, stress_mpa)
 
-    def _xi_cool(self, temp_c: Any, stress_mpa: float) -> Any:
+    def xi_cool(self, temp_c: np.ndarray, stress_mpa: np.ndarray) -> np.ndarray:
         return self.model.martensite_fraction(temp_c, stress_mpa, shift_c=self.cooling_shift_c)
 
-    def _clamp_xi_scalar(self, xi: float, temp_c: float, stress_mpa: float) -> float:
-        m = self.model
-        cool = m.martensite_fraction_scalar(temp_c, stress_mpa, self.cooling_shift_c)
-        return min(max(xi, cool), m.martensite_fraction_scalar(temp_c, stress_mpa))
+    def clamp_xi(self, xi: np.ndarray, temp_c: np.ndarray, stress_mpa: np.ndarray) -> np.ndarray:
+        # Play-type hysteresis: xi only moves when a branch pushes it. Exact on monotonic T segments.
+        return np.minimum(np.maximum(xi, self.xi_cool(temp_c, stress_mpa)), self.xi_heat(temp_c, stress_mpa))
 
-    def _resistance_array(self, temp_c: np.ndarray, stress_mpa: float, xi_m: np.ndarray) -> np.ndarray:
-        # (5.6)-(5.8) regrouped as R_A(T) + xi (R_M(T) - R_A(T)), both linear in T: fewer array ops
-        m = self.model
-        k = m.resistance_scale
-        a0 = k * (m.r0a_ohm - m.t0a_c * m.dra_dt_ohm_c + stress_mpa * m.dra_dstress_ohm_mpa)
-        m0 = k * (m.r0m_ohm - m.t0m_c * m.drm_dt_ohm_c + stress_mpa * m.drm_dstress_ohm_mpa)
-        a1, m1 = k * m.dra_dt_ohm_c, k * m.drm_dt_ohm_c
-        diff = temp_c * (m1 - a1)
-        diff += m0 - a0
+    def resistance_ohm(self, temp_c: np.ndarray, stress_mpa: np.ndarray, xi_m: np.ndarray) -> np.ndarray:
+        diff = temp_c * self._d1
+        diff += self._d0 + self._d_s * stress_mpa
         diff *= xi_m
-        out = temp_c * a1
-        out += a0
-        out += diff
-        return out
+        diff += temp_c * self._a1
+        diff += self._a0 + self._a_s * stress_mpa
+        return diff
 
-    def _resistance_scalar(self, temp_c: float, stress_mpa: float, xi_m: float) -> float:
-        m = self.model
-        rm = m.r0m_ohm + (temp_c - m.t0m_c) * m.drm_dt_ohm_c + stress_mpa * m.drm_dstress_ohm_mpa
-        ra = m.r0a_ohm + (temp_c - m.t0a_c) * m.dra_dt_ohm_c + stress_mpa * m.dra_dstress_ohm_mpa
-        return m.resistance_scale * (ra + xi_m * (rm - ra))
-
-    def resistance_ohm(self) -> float:
-        return self._resistance_scalar(self.temp_c, self.stress_mpa, self.xi_m)
-
-    def strain_pct(self, xi_m: float, stress_mpa: float) -> float:
+    def strain_pct(self, xi_m: Any, stress_mpa: Any) -> Any:
         return xi_m * (self.strain_pct0 + self.strain_pct_per_mpa * stress_mpa)
 
-    def length_m(self, xi_m: float, stress_mpa: float) -> float:
+    def length_m(self, xi_m: Any, stress_mpa: Any) -> Any:
         elastic = stress_mpa / self.austenite_modulus_mpa
         return self.model.length_m * (1.0 + elastic + self.strain_pct(xi_m, stress_mpa) / 100.0)
 
     def advance(
         self,
-        n_on: int,
+        n_on: np.ndarray,
         n_samples: int,
         dt_s: float,
-        supply_emf_v: float,
+        supply_emf_v: np.ndarray,
         series_ohm: float,
-        tamb_c: float,
-        stress_mpa: float,
-        h_factor: float,
-        conducting: bool = True,
-    ) -> tuple[np.ndarray, np.ndarray, WireTruth]:
-        """Run one period. Returns (T at each ON sample, R at each ON sample, truth at period end)."""
+        tamb_c: np.ndarray,
+        stress_mpa: np.ndarray,
+        h_factor: np.ndarray,
+        conducting: np.ndarray | bool = True,
+    ) -> tuple[np.ndarray, WireTruthRows]:
+        """Run one period for every row. Returns (R at each sample, (B, n_samples)) and the truth.
+
+        R is meaningful at ON samples (the only ones the bridge can see); OFF columns hold the
+        resistance the wire would read on the ON-branch continuation and are never used.
+        """
         m = self.model
-        self.stress_mpa = stress_mpa
+        self.stress_mpa = sigma = np.asarray(stress_mpa, dtype=np.float64)
         t0, xi0 = self.temp_c, self.xi_m
-        r0 = self._resistance_scalar(t0, stress_mpa, xi0)
-        conductance = m.conductance_w_c * h_factor
-        current_a = supply_emf_v / (series_ohm + r0) if conducting and n_on > 0 else 0.0
+        r0 = self.resistance_ohm(t0, sigma, xi0)
+        on_rows = (n_on > 0) & conducting
+        current_a = np.where(on_rows, supply_emf_v / (series_ohm + r0), 0.0)
         power_on_w = current_a * current_a * r0
+        conductance = m.conductance_w_c * h_factor
         t_inf = tamb_c + power_on_w / conductance
+        rate = conductance * (dt_s / m.heat_capacity_j_c)
 
-        capacity = m.heat_capacity_j_c
-        rate = dt_s * conductance / capacity
+        # one column past the period: column n_on is the end of the ON window
+        ticks = self._ticks[: n_samples + 1]
+        temp = np.exp(np.multiply.outer(-rate, ticks))
+        span = t0 - t_inf
+        temp *= span[:, None]
+        temp += t_inf[:, None]
+        # T is monotonic over the ON window: only one branch of the loop can move xi there
+        heating = span <= 0.0
+        shift = np.where(heating, 0.0, self.cooling_shift_c)
+        branch = m.martensite_fraction(temp, sigma[:, None], shift_c=shift[:, None])
+        xi = np.where(heating[:, None], np.minimum(branch, xi0[:, None]), np.maximum(branch, xi0[:, None]))
+        r = self.resistance_ohm(temp[:, :n_samples], sigma[:, None], xi[:, :n_samples])
+        rows = self._rows[: len(n_on)]
+        t_off, xi_off = temp[rows, n_on], xi[rows, n_on]
 
-        if n_on > 0:
-            temp_on = np.exp(self._ticks[:n_on] * -rate)
-            temp_on *= t0 - t_inf
-            temp_on += t_inf
-            # T is monotonic over the ON window, so only one branch of the loop can move xi
-            if t_inf >= t0:
-                xi_on = np.minimum(self._xi_heat(temp_on, stress_mpa), xi0)
-            else:
-                xi_on = np.maximum(self._xi_cool(temp_on, stress_mpa), xi0)
-            r_on = self._resistance_array(temp_on, stress_mpa, xi_on)
-            t_off = t_inf + (t0 - t_inf) * math.exp(-rate * n_on)
-            xi_off = self._clamp_xi_scalar(xi0, t_off, stress_mpa)
-        else:
-            temp_on = r_on = np.empty(0)
-            t_off, xi_off = t0, xi0
-        t_end = tamb_c + (t_off - tamb_c) * math.exp(-rate * (n_samples - n_on))
-        xi_end = self._clamp_xi_scalar(xi_off, t_end, stress_mpa)
+        # OFF: exponential toward T_amb, monotonic again (down, or up if the wire is below T_amb)
+        t_end = tamb_c + (t_off - tamb_c) * np.exp(-rate * (n_samples - n_on))
+        cooling = t_off >= tamb_c
+        branch_end = m.martensite_fraction(t_end, sigma, shift_c=np.where(cooling, self.cooling_shift_c, 0.0))
+        xi_end = np.where(cooling, np.maximum(xi_off, branch_end), np.minimum(xi_off, branch_end))
         if self.latent_j > 0.0:
-            # Operator splitting: the transformation of this period absorbs (M->A) or releases
-            # (A->M) L*m*dxi, taken from the sensible heat. dxi per period is small (< 0.05).
-            t_end -= self.latent_j * (xi0 - xi_end) / capacity
+            # the transformation of this period absorbs (M->A) or releases (A->M) L m dxi,
+            # taken from the sensible heat; dxi per period is small (< 0.05)
+            t_end = t_end - self.latent_j * (xi0 - xi_end) / m.heat_capacity_j_c
         self.temp_c = t_end
         self.xi_m = xi_end
-        self.last_power_w = power_on_w * n_on / n_samples
-        truth = WireTruth(
+        power_w = power_on_w * (n_on / n_samples)
+        truth = WireTruthRows(
             temp_c=t_end,
-            xi_m=self.xi_m,
-            stress_mpa=stress_mpa,
-            strain_pct=self.strain_pct(self.xi_m, stress_mpa),
-            length_m=self.length_m(self.xi_m, stress_mpa),
-            resistance_ohm=self._resistance_scalar(t_end, stress_mpa, self.xi_m),
-            power_w=self.last_power_w,
+            xi_m=xi_end,
+            stress_mpa=sigma,
+            strain_pct=self.strain_pct(xi_end, sigma),
+            length_m=self.length_m(xi_end, sigma),
+            resistance_ohm=self.resistance_ohm(t_end, sigma, xi_end),
+            power_w=power_w,
         )
-        return temp_on, r_on, truth
+        return r, truth
+
+
+class WirePlant:
+    """One wire: the single-row view of WireBatch."""
+
+    def __init__(self, plant_cfg: Mapping[str, Any], initial_temp_c: float, stress_mpa: float) -> None:
+        self.batch = WireBatch(plant_cfg, np.array([initial_temp_c]), np.array([stress_mpa]))
+        self.model = self.batch.model
+
+    @property
+    def temp_c(self) -> float:
+        return float(self.batch.temp_c[0])
+
+    @property
+    def xi_m(self) -> float:
+        return float(self.batch.xi_m[0])
+
+    def strain_pct(self, xi_m: float, stress_mpa: float) -> float:
+        return float(self.batch.strain_pct(xi_m, stress_mpa))
+
+    def length_m(self, xi_m: float, stress_mpa: float) -> float:
+        return float(self.batch.length_m(xi_m, stress_mpa))
+
+    def advance(
+        self, n_on: int, n_samples: int, dt_s: float, supply_emf_v: float, series_ohm: float,
+        tamb_c: float, stress_mpa: float, h_factor: float, conducting: bool = True,
+    ) -> tuple[np.ndarray, WireTruth]:
+        """One period: (R at the ON samples, truth at the period's end)."""
+        r, truth = self.batch.advance(
+            np.array([n_on]), n_samples, dt_s, np.array([supply_emf_v]), series_ohm, np.array([tamb_c]),
+            np.array([stress_mpa]), np.array([h_factor]), np.array([conducting]),
+        )
+        return r[0, :n_on], truth.row(0)

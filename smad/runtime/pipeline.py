@@ -84,7 +84,13 @@ class ControlPipeline:
         commands: Sequence[str] = (),
         health: LoopHealth = HEALTHY,
     ) -> PeriodOutcome:
-        record = self.processor.process(window, period_index, t_s)
+        return self.step(self.processor.process(window, period_index, t_s), commands, health)
+
+    def step(
+        self, record: PeriodRecord, commands: Sequence[str] = (), health: LoopHealth = HEALTHY
+    ) -> PeriodOutcome:
+        """The pipeline after the data processor: for callers that process windows in batches."""
+        period_index, t_s = record.period_index, record.t_s
         results: list[CommandResult] = []
         controller_cmds: list[Command] = []
         for command in commands:

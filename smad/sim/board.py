@@ -1,14 +1,15 @@
 """The emulated board: PWM + MOSFET + wire plant + environment + analogue chain + ADC + encoder.
 
 Everything a real board and its wire would do, producing the same raw sample stream. The virtual
-backend (in-process) and the mock board process both drive this class, so simulated time and the
-wall clock share one implementation.
+backend (in-process) and the mock board process drive EmulatedBoard; campaigns drive
+EmulatedBoards, several independent boards in lockstep (rows of one numpy batch). A row's
+behaviour depends only on its own scenario and seed, never on the other rows.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -16,12 +17,19 @@ import numpy as np
 
 from smad.board.samples import SAMPLE_DTYPE
 from smad.chain.faults import ActiveFaults
-from smad.chain.frontend import FrontEnd
+from smad.chain.frontend import FrontEndBatch
 from smad.plant.environment import Ambient, ConvectionNoise, Load
 from smad.plant.material import GRAVITY_M_S2, WireModel
-from smad.plant.wire import WirePlant, WireTruth
+from smad.plant.wire import WireBatch, WireTruth, WireTruthRows
 from smad.processing.pwm import PwmDriver
 from smad.sim.scenario import Scenario
+
+THESIS_WIRE_DIAMETER_M = 0.000254
+
+
+def nominal_stress_to_mass_kg(stress_mpa: float) -> float:
+    """The hanging mass that gives this stress on the thesis's 0.254 mm wire (7.3)."""
+    return stress_mpa * 1e6 * (math.pi * THESIS_WIRE_DIAMETER_M**2 / 4.0) / GRAVITY_M_S2
 
 
 @dataclass(frozen=True, slots=True)
@@ -32,76 +40,126 @@ class PeriodTruth:
     faults: frozenset[str]
 
 
-THESIS_WIRE_DIAMETER_M = 0.000254
+@dataclass(frozen=True, slots=True)
+class PeriodTruthRows:
+    wire: WireTruthRows
+    tamb_c: np.ndarray
+    ticks_on: np.ndarray
+    faults: list[frozenset[str]]
+
+    def row(self, i: int) -> PeriodTruth:
+        return PeriodTruth(self.wire.row(i), float(self.tamb_c[i]), int(self.ticks_on[i]), self.faults[i])
 
 
-def nominal_stress_to_mass_kg(stress_mpa: float) -> float:
-    """The hanging mass that gives this stress on the thesis's 0.254 mm wire (7.3)."""
-    return stress_mpa * 1e6 * (math.pi * THESIS_WIRE_DIAMETER_M**2 / 4.0) / GRAVITY_M_S2
-
-
-class EmulatedBoard:
-    def __init__(self, cfg: Mapping[str, Any], scenario: Scenario, seed: int) -> None:
+class EmulatedBoards:
+    def __init__(self, cfg: Mapping[str, Any], scenarios: Sequence[Scenario], seeds: Sequence[int]) -> None:
+        if len(scenarios) != len(seeds) or not scenarios:
+            raise ValueError("EmulatedBoards needs one seed per scenario, at least one")
         rates = cfg["rates"]
+        self.rows = len(scenarios)
         self.samples_per_period = rates["sample_hz"] // rates["pwm_hz"]
         self.period_s = 1.0 / rates["pwm_hz"]
         self.dt_s = 1.0 / rates["sample_hz"]
-        streams = np.random.SeedSequence(seed).spawn(3)
-        env_rng, chain_rng, pwm_rng = (np.random.default_rng(s) for s in streams)
-        self.ambient = Ambient(
-            cfg["environment"], scenario.tamb_c, scenario.chamber_phase, scenario.door_openings,
-            scenario.ambient_ramp_c_s,
-        )
         plant_cfg = cfg["plant"]
-        # The scenario names stresses as the thesis does; the load is a mass, so a thicker or
-        # thinner true wire sees a different stress from the same weights.
         wire = WireModel.from_config(plant_cfg)
+        # Scenarios name stresses as the thesis does; the load is a mass, so a thicker or
+        # thinner true wire sees a different stress from the same weights.
         to_true = wire.stress_mpa(nominal_stress_to_mass_kg(1.0))
-        self.load = Load(
-            scenario.stress_mpa * to_true,
-            [(t, s * to_true) for t, s in scenario.stress_changes],
-            plant_cfg["load"]["change_duration_s"],
-        )
         noise = plant_cfg["convection_noise"]
-        self.convection = ConvectionNoise(noise["relative_std"], noise["correlation_time_s"], env_rng)
+        self.ambients: list[Ambient] = []
+        self.loads: list[Load] = []
+        self.convection: list[ConvectionNoise] = []
+        self.pwms: list[PwmDriver] = []
+        self.faults: list[ActiveFaults] = []
+        chain_rngs = []
+        for scenario, seed in zip(scenarios, seeds, strict=True):
+            env_ss, chain_ss, pwm_ss = np.random.SeedSequence(seed).spawn(3)
+            self.ambients.append(Ambient(
+                cfg["environment"], scenario.tamb_c, scenario.chamber_phase, scenario.door_openings,
+                scenario.ambient_ramp_c_s,
+            ))
+            self.loads.append(Load(
+                scenario.stress_mpa * to_true, [(t, s * to_true) for t, s in scenario.stress_changes],
+                plant_cfg["load"]["change_duration_s"],
+            ))
+            self.convection.append(ConvectionNoise(
+                noise["relative_std"], noise["correlation_time_s"], np.random.default_rng(env_ss)
+            ))
+            self.pwms.append(PwmDriver(self.samples_per_period, rates["dither"],
+                                       float(np.random.default_rng(pwm_ss).random())))
+            self.faults.append(ActiveFaults(scenario.faults))
+            chain_rngs.append(np.random.default_rng(chain_ss))
         t_init = plant_cfg["initial_temp_c"]
-        t_init = self.ambient.temp_c if math.isnan(t_init) else t_init
-        self.plant = WirePlant(plant_cfg, t_init, self.load.stress_mpa(0.0))
-        self.front = FrontEnd(
-            cfg["chain"], cfg["environment"], self.samples_per_period, rates["sample_hz"], chain_rng
+        temps = np.array([a.temp_c if math.isnan(t_init) else t_init for a in self.ambients])
+        self.plant = WireBatch(plant_cfg, temps, np.array([ld.stress_mpa(0.0) for ld in self.loads]))
+        self.front = FrontEndBatch(
+            cfg["chain"], cfg["environment"], self.samples_per_period, rates["sample_hz"], chain_rngs
         )
-        self.pwm = PwmDriver(self.samples_per_period, rates["dither"], float(pwm_rng.random()))
-        self.faults = ActiveFaults(scenario.faults)
         self.period_index = 0
         self.length0_m = self.plant.length_m(self.plant.xi_m, self.plant.stress_mpa)
         self._sample_idx = np.arange(self.samples_per_period, dtype=np.uint64)
         self._t_us_step = np.uint64(round(self.dt_s * 1e6))
+        self._any_faults = any(s.faults for s in scenarios)
 
     @property
     def t_s(self) -> float:
         """Start time of the next period."""
         return self.period_index * self.period_s
 
-    def run_period(self, duty: float) -> tuple[np.ndarray, PeriodTruth]:
-        """Run one PWM period at this reference duty; return its raw samples and the truth."""
+    def run_period(self, duties: Sequence[float]) -> tuple[np.ndarray, PeriodTruthRows]:
+        """Run one PWM period on every row at its reference duty; return (B, n) samples and truth."""
         n = self.samples_per_period
         t0 = self.t_s
-        faults = self.faults.update(t0)
-        tamb_c = self.ambient.advance(t0, self.period_s)
-        stress = self.load.stress_mpa(t0 + 0.5 * self.period_s)
-        h_factor = self.convection.advance(self.period_s)
-        ticks_on = self.pwm.ticks_on(duty)
+        mid = t0 + 0.5 * self.period_s
+        rows = self.rows
         front = self.front
-        conducting = not ({"wire_break", "wire_short"} & faults)
-        _, r_on, wire = self.plant.advance(
-            ticks_on, n, self.dt_s, front.supply_emf(faults), front.series_ohm(), tamb_c, stress,
-            h_factor, conducting,
+        faults = [f.update(t0) for f in self.faults] if self._any_faults else [frozenset()] * rows
+        tamb = np.array([a.advance(t0, self.period_s) for a in self.ambients])
+        stress = np.array([ld.stress_mpa(mid) for ld in self.loads])
+        h_factor = np.array([c.advance(self.period_s) for c in self.convection])
+        ticks_on = np.array([p.ticks_on(d) for p, d in zip(self.pwms, duties, strict=True)])
+        emf = np.array([front.supply_emf(f) for f in faults]) if self._any_faults else np.full(rows, front.supply_v)
+        conducting = (
+            np.array([not ({"wire_break", "wire_short"} & f) for f in faults]) if self._any_faults else True
         )
-        block = np.empty(n, dtype=SAMPLE_DTYPE)
-        seq0 = self.period_index * n
-        block["seq"] = self._sample_idx + np.uint64(seq0)
-        block["t_us"] = (self._sample_idx + np.uint64(seq0)) * self._t_us_step
+        r, wire = self.plant.advance(
+            ticks_on, n, self.dt_s, emf, front.series_ohm(), tamb, stress, h_factor, conducting
+        )
+        blocks = np.empty((rows, n), dtype=SAMPLE_DTYPE)
+        seq = self._sample_idx + np.uint64(self.period_index * n)
+        blocks["seq"] = seq
+        blocks["t_us"] = seq * self._t_us_step
         displacement_mm = (self.length0_m - wire.length_m) * 1000.0
-        front.sample(block, t0, ticks_on, r_on, tamb_c, displacement_mm, faults)
+        front.sample(blocks, t0, ticks_on, r, emf, tamb, displacement_mm, faults if self._any_faults else None)
         self.period_index += 1
-        return block, PeriodTruth(wire, tamb_c, ticks_on, faults)
+        return blocks, PeriodTruthRows(wire, tamb, ticks_on, faults)
+
+
+class EmulatedBoard:
+    """One emulated board: the single-row view of EmulatedBoards."""
+
+    def __init__(self, cfg: Mapping[str, Any], scenario: Scenario, seed: int) -> None:
+        self.boards = EmulatedBoards(cfg, [scenario], [seed])
+        self.samples_per_period = self.boards.samples_per_period
+        self.period_s = self.boards.period_s
+        self.dt_s = self.boards.dt_s
+
+    @property
+    def t_s(self) -> float:
+        return self.boards.t_s
+
+    @property
+    def period_index(self) -> int:
+        return self.boards.period_index
+
+    @property
+    def ambient(self) -> Ambient:
+        return self.boards.ambients[0]
+
+    @property
+    def plant(self) -> WireBatch:
+        return self.boards.plant
+
+    def run_period(self, duty: float) -> tuple[np.ndarray, PeriodTruth]:
+        blocks, truth = self.boards.run_period((duty,))
+        return blocks[0], truth.row(0)

@@ -11,35 +11,48 @@ import numpy as np
 
 from smad.cli import config_from_args, group
 from smad.processing.processor import DataProcessor
-from smad.sim.board import EmulatedBoard
+from smad.sim.board import EmulatedBoards
 from smad.sim.loop import control_cutoff_samples
 from smad.sim.scenario import Scenario
 
 
-def bench_plant(cfg: dict, seconds: float, seed: int = 0) -> dict:
-    """Plant + chain + processing at 5 kHz, one PWM period per call, duty stepping every 2 s."""
-    board = EmulatedBoard(cfg, Scenario(tamb_c=-10.0, stress_mpa=189.0), seed)
+def _run(cfg: dict, seconds: float, seed: int, rows: int) -> tuple[float, float, int]:
+    """Open loop, duty stepping every 2 s; `rows` independent boards in lockstep.
+
+    Returns (simulated board-seconds, wall seconds, samples).
+    """
+    boards = EmulatedBoards(
+        cfg, [Scenario(tamb_c=-10.0 + i, stress_mpa=189.0) for i in range(rows)], [seed + i for i in range(rows)]
+    )
     processor = DataProcessor(cfg)
     cutoff = control_cutoff_samples(cfg)
-    n_periods = round(seconds / board.period_s)
-    per_step = round(2.0 / board.period_s)
-    duties = np.random.default_rng(seed).uniform(0.0, 0.3, size=n_periods // per_step + 1)
-    start_cpu = time.process_time()
+    n_periods = round(seconds / boards.period_s)
+    per_step = round(2.0 / boards.period_s)
+    duties = np.random.default_rng(seed).uniform(0.0, 0.3, size=(n_periods // per_step + 1, rows))
     start = time.perf_counter()
     for k in range(n_periods):
-        block, _ = board.run_period(float(duties[k // per_step]))
-        processor.process(block[:cutoff], k, board.t_s)
+        blocks, _ = boards.run_period(duties[k // per_step])
+        reduced = processor.reduce(blocks[:, :cutoff])
+        for i in range(rows):  # the records a controller would get
+            processor.record(reduced, i, k, boards.t_s, cutoff)
     wall_s = time.perf_counter() - start
-    cpu_s = time.process_time() - start_cpu
-    sim_s = n_periods * board.period_s
+    return n_periods * boards.period_s * rows, wall_s, n_periods * boards.samples_per_period * rows
+
+
+def bench_plant(cfg: dict, seconds: float, seed: int = 0, rows: int = 16) -> dict:
+    """Plant + chain + processing at 5 kHz, one PWM period per call, single board and batched."""
+    single_sim, single_wall, _ = _run(cfg, seconds, seed, 1)
+    batch_sim, batch_wall, batch_samples = _run(cfg, seconds, seed, rows)
     return {
-        "realtime_factor": round(sim_s / wall_s, 1),
-        "sim_seconds": sim_s,
-        "wall_seconds": round(wall_s, 4),
-        "cpu_seconds": round(cpu_s, 4),
-        "periods": n_periods,
-        "samples": n_periods * board.samples_per_period,
-        "us_per_period": round(wall_s / n_periods * 1e6, 2),
+        "realtime_factor": round(batch_sim / batch_wall, 1),
+        "realtime_factor_single_board": round(single_sim / single_wall, 1),
+        "boards_in_lockstep": rows,
+        "sim_seconds_per_board": seconds,
+        "wall_seconds": round(batch_wall, 4),
+        "us_per_board_period": round(batch_wall / (batch_sim / 0.04) * 1e6, 2),
+        "us_per_period_single_board": round(single_wall / (single_sim / 0.04) * 1e6, 2),
+        "samples": batch_samples,
+        "samples_per_s": round(batch_samples / batch_wall),
         "goal_realtime_factor": 5000,
     }
 
@@ -53,7 +66,7 @@ def _pin_one_core() -> None:
 def _bench_plant_cmd(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
     _pin_one_core()
-    result = bench_plant(cfg, args.seconds, args.seed)
+    result = bench_plant(cfg, args.seconds, args.seed, args.boards)
     if args.json:
         print(json.dumps(result))
     else:
@@ -68,9 +81,13 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
         "plant", parents=[common],
         help="realtime factor of plant + chain + processing at 5 kHz on one core",
         description="Run the emulated wire, electronics and data processor open loop (duty steps "
-        "every 2 s) as fast as one core allows and report simulated seconds per wall second.",
+        "every 2 s) as fast as one core allows and report simulated seconds per wall second: "
+        "for one board (as the daemon's virtual board runs) and for --boards boards in lockstep "
+        "(as campaigns run trials).",
     )
     p.add_argument("--seconds", type=float, default=120.0, help="simulated seconds (default 120)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--boards", type=int, default=16,
+                   help="independent boards advanced in lockstep as one numpy batch, as campaigns do")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_bench_plant_cmd)

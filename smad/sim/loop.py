@@ -4,6 +4,9 @@ Timing is the daemon's: period k runs with the duty decided during period k-1. T
 `rates.control_lead_ms` before the next period starts, on the samples of period k that exist by then
 (the ON window of any duty below ~90 % is complete), so it sees the resistance of the period just
 run, as in the thesis (A.2.2.4), and its duty is in place before the period it applies to.
+
+`simulate_many` runs independent trials in lockstep, one numpy batch per period for the plant,
+chain and processor; each trial's result depends only on its own scenario, seed and commands.
 """
 
 from __future__ import annotations
@@ -15,10 +18,17 @@ from typing import Any
 import numpy as np
 
 from smad.control.base import Command, Controller, Transition
+from smad.processing.processor import DataProcessor
 from smad.runtime.pipeline import CommandResult, ControlPipeline
 from smad.runtime.supervisor import Fault
-from smad.sim.board import EmulatedBoard
+from smad.sim.board import EmulatedBoards
 from smad.sim.scenario import Scenario
+
+_COLUMNS = (
+    "t_s", "duty", "duty_cmd", "resistance_ohm", "supply_v", "tamb_c", "displacement_mm",
+    "samples_used", "truth_temp_c", "truth_xi_m", "truth_stress_mpa", "truth_strain_pct",
+    "truth_tamb_c", "truth_power_w",
+)
 
 
 @dataclass
@@ -46,6 +56,16 @@ class SimResult:
     command_results: list[CommandResult] = field(default_factory=list)
     governor_active: np.ndarray | None = None
     period_s: float = 0.04
+    samples: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class TrialInput:
+    controller: Controller
+    scenario: Scenario
+    seed: int
+    duration_s: float
+    commands: Sequence[tuple[float, Command | str]] = ()
 
 
 def control_cutoff_samples(cfg: Mapping[str, Any]) -> int:
@@ -53,6 +73,96 @@ def control_cutoff_samples(cfg: Mapping[str, Any]) -> int:
     n = rates["sample_hz"] // rates["pwm_hz"]
     lead = round(rates["control_lead_ms"] * 1e-3 * rates["sample_hz"])
     return max(1, n - lead)
+
+
+class _Trial:
+    """Bookkeeping of one trial inside a lockstep batch."""
+
+    def __init__(self, cfg: Mapping[str, Any], trial: TrialInput, n_periods: int, keep_samples: bool) -> None:
+        self.pipeline = ControlPipeline(cfg, trial.controller)
+        self.n_periods = n_periods
+        self.pending = sorted(((t, c.value if isinstance(c, Command) else str(c)) for t, c in trial.commands),
+                              key=lambda x: x[0])
+        self.ci = 0
+        self.duty = 0.0
+        self.cols = np.full((len(_COLUMNS), n_periods), np.nan)
+        self.states: list[str] = []
+        self.obs: dict[str, np.ndarray] = {}
+        self.transitions: list[Transition] = []
+        self.results: list[CommandResult] = []
+        self.governor = np.zeros(n_periods, dtype=bool)
+        self.samples: list[np.ndarray] | None = [] if keep_samples else None
+
+    def due(self, t_control: float) -> list[str]:
+        out = []
+        while self.ci < len(self.pending) and self.pending[self.ci][0] <= t_control:
+            out.append(self.pending[self.ci][1])
+            self.ci += 1
+        return out
+
+    def result(self, period_s: float) -> SimResult:
+        cols = dict(zip(_COLUMNS, self.cols, strict=True))
+        return SimResult(
+            state=self.states, observables=self.obs, transitions=self.transitions,
+            faults=list(self.pipeline.faults_seen), command_results=self.results,
+            governor_active=self.governor, period_s=period_s,
+            samples=np.concatenate(self.samples) if self.samples else None,
+            **cols,
+        )
+
+
+def simulate_many(
+    cfg: Mapping[str, Any],
+    trials: Sequence[TrialInput],
+    *,
+    progress: Callable[[int, int], None] | None = None,
+    keep_samples: bool = False,
+) -> list[SimResult]:
+    """Run independent closed-loop trials in lockstep; results in input order."""
+    boards = EmulatedBoards(cfg, [t.scenario for t in trials], [t.seed for t in trials])
+    processor = DataProcessor(cfg)
+    period_s = boards.period_s
+    n_periods = [round(t.duration_s / period_s) for t in trials]
+    total = max(n_periods)
+    cutoff = control_cutoff_samples(cfg)
+    t_control_offset = cutoff * boards.dt_s
+    state = [_Trial(cfg, t, n, keep_samples) for t, n in zip(trials, n_periods, strict=True)]
+    for k in range(total):
+        t0 = boards.t_s
+        blocks, truth = boards.run_period([s.duty for s in state])
+        rows = processor.reduce(blocks[:, :cutoff])
+        wire = truth.wire
+        for i, s in enumerate(state):
+            if k >= s.n_periods:
+                continue  # a shorter trial in the batch is done: its row idles at duty 0
+            if s.samples is not None:
+                s.samples.append(blocks[i])
+            record = processor.record(rows, i, k, t0, cutoff)
+            out = s.pipeline.step(record, s.due(t0 + t_control_offset))
+            s.duty = out.duty
+            s.cols[:, k] = (
+                t0, truth.ticks_on[i] / boards.samples_per_period, out.duty, record.resistance_ohm,
+                record.supply_v, record.tamb_c, record.displacement_mm, record.samples_used,
+                wire.temp_c[i], wire.xi_m[i], wire.stress_mpa[i], wire.strain_pct[i], truth.tamb_c[i],
+                wire.power_w[i],
+            )
+            s.states.append(out.state.value)
+            for name, value in out.observables.items():
+                column = s.obs.get(name)
+                if column is None:
+                    column = s.obs[name] = np.full(s.n_periods, np.nan)
+                column[k] = value
+            if out.transitions:
+                s.transitions.extend(out.transitions)
+            if out.results:
+                s.results.extend(out.results)
+            s.governor[k] = out.governor_active
+        for s in state:
+            if k >= s.n_periods:
+                s.duty = 0.0
+        if progress is not None:
+            progress(k + 1, total)
+    return [s.result(period_s) for s in state]
 
 
 def simulate(
@@ -66,76 +176,6 @@ def simulate(
     progress: Callable[[int, int], None] | None = None,
     keep_samples: bool = False,
 ) -> SimResult:
-    board = EmulatedBoard(cfg, scenario, seed)
-    pipeline = ControlPipeline(cfg, controller)
-    n_periods = round(duration_s / board.period_s)
-    cutoff = control_cutoff_samples(cfg)
-    t_control_offset = cutoff * board.dt_s
-    pending = sorted(commands, key=lambda c: c[0])
-    ci = 0
-
-    cols = {k: np.empty(n_periods) for k in (
-        "t_s", "duty", "duty_cmd", "resistance_ohm", "supply_v", "tamb_c", "displacement_mm",
-        "samples_used", "truth_temp_c", "truth_xi_m", "truth_stress_mpa", "truth_strain_pct",
-        "truth_tamb_c", "truth_power_w",
-    )}
-    states: list[str] = []
-    obs: dict[str, list[float]] = {}
-    transitions: list[Transition] = []
-    results: list[CommandResult] = []
-    governor = np.zeros(n_periods, dtype=bool)
-    samples: list[np.ndarray] = []
-    duty = 0.0
-    for k in range(n_periods):
-        t0 = board.t_s
-        block, truth = board.run_period(duty)
-        if keep_samples:
-            samples.append(block)
-        t_control = t0 + t_control_offset
-        due: list[str] = []
-        while ci < len(pending) and pending[ci][0] <= t_control:
-            cmd = pending[ci][1]
-            due.append(cmd.value if isinstance(cmd, Command) else str(cmd))
-            ci += 1
-        out = pipeline.period(block[:cutoff], k, t0, due)
-        record = out.record
-        duty = out.duty
-        results.extend(out.results)
-        governor[k] = out.governor_active
-        w = truth.wire
-        cols["t_s"][k] = t0
-        cols["duty"][k] = truth.ticks_on / board.samples_per_period
-        cols["duty_cmd"][k] = duty
-        cols["resistance_ohm"][k] = record.resistance_ohm
-        cols["supply_v"][k] = record.supply_v
-        cols["tamb_c"][k] = record.tamb_c
-        cols["displacement_mm"][k] = record.displacement_mm
-        cols["samples_used"][k] = record.samples_used
-        cols["truth_temp_c"][k] = w.temp_c
-        cols["truth_xi_m"][k] = w.xi_m
-        cols["truth_stress_mpa"][k] = w.stress_mpa
-        cols["truth_strain_pct"][k] = w.strain_pct
-        cols["truth_tamb_c"][k] = truth.tamb_c
-        cols["truth_power_w"][k] = w.power_w
-        states.append(out.state.value)
-        for name, value in out.observables.items():
-            obs.setdefault(name, [np.nan] * k).append(value)
-        for values in obs.values():
-            if len(values) < k + 1:
-                values.append(np.nan)
-        transitions.extend(out.transitions)
-        if progress is not None:
-            progress(k + 1, n_periods)
-    result = SimResult(
-        state=states,
-        observables={name: np.asarray(v, dtype=float) for name, v in obs.items()},
-        transitions=transitions,
-        faults=list(pipeline.faults_seen),
-        command_results=results,
-        governor_active=governor,
-        period_s=board.period_s,
-        **cols,
-    )
-    if keep_samples:
-        result.samples = np.concatenate(samples) if samples else np.empty(0)  # type: ignore[attr-defined]
-    return result
+    """One closed-loop trial in simulated time."""
+    trial = TrialInput(controller, scenario, seed, duration_s, tuple(commands))
+    return simulate_many(cfg, [trial], progress=progress, keep_samples=keep_samples)[0]

@@ -18,7 +18,7 @@ plant:
     a_per_c: 0.07268
     b_c_per_mpa: 0.1932
     c_c: 101.77
-    cooling_shift_c: 35.0      # A->M curve lies this far below M->A (major-loop hysteresis)
+    cooling_shift_c: 30.0      # A->M curve lies this far below M->A: Flexinol's ~26-30 C hysteresis
   resistance:                  # Table 5.5, for the reference wire below
     reference_length_m: 0.283
     reference_diameter_m: 0.000254
@@ -141,15 +141,67 @@ controller:
   psi_temp_step_c: 1.0         # inverse-model table resolution (6.3.2.2)
   psi_resistance_step_ohm: 0.01
   stress_range_mpa: [0.0, 400.0]
+  peak_detector: predictive    # thesis: trg.R on R[k]-R[k-1] <= 0, T_peak0 = T[k-1] (6.15) |
+                               # predictive: fire when the 3-sample parabola's vertex lies before the next sample
+  peak_lookahead_periods: 1.0  # predictive: how far ahead (in sample spacings) a vertex triggers
+  psi_branch: hysteresis       # heating: Psi of the heating branch (6.9) | hysteresis: the frozen-fraction
+                               # branch the wire is really on after passing the peak (see control/inverse_model.py)
+  stress_rise_rate_mpa_s: 1.0  # MAINTAIN: a rising stress estimate is followed this slowly ...
+  stress_step_detect_mpa: 60.0 # ... unless it rose this much within stress_step_window_s (a load change)
+  stress_step_window_s: 0.5    # (falling estimates are always followed at once; see control/priming.py)
+  peak_search_margin_c: 30.0   # trg.R only counts within [f(min stress) - this, f(max stress) + this];
+                               # no peak by the top of that window is a fault
+  cooldown_margin_c: 2.0       # COOLDOWN -> IDLE once the estimate is this close to T_amb
   probing:                     # El Dib's probing controllers (6.2.1)
-    duty_step: 0.01
-    step_s: 1.0
-    falling_fraction: 0.6
-    minus_duty: 0.045
-    ramp_fraction: 0.8
-    ramp_s: 2.0
-    bangbang_high_fraction: 1.0
-    bangbang_low_fraction: 0.5
+    duty_step: 0.01            # probing raises dc by this much ...
+    step_s: 1.0                # ... every step_s
+    falling_fraction: 0.6      # peak passed: R fell in this share of a segment's differences
+    cut_s: 1.0                 # heating off this long after probing, before priming starts
+    minus_duty: 0.045          # probing-minus: priming_duty = Mtn_duty - this
+    ramp_fraction: 0.8         # probing-bangbang: ramp dc to this x Mtn_duty ...
+    ramp_s: 2.0                # ... over this long, then bang-bang between
+    bangbang_high_fraction: 1.0    # high = this x Mtn_duty (until an R peak is seen)
+    bangbang_low_fraction: 0.5     # low = this x Mtn_duty (until R falls bangbang_band_ohm below it)
+    bangbang_band_ohm: 0.01
+
+# ---------------------------------------------------------------- the board (smad run --backend ...)
+board:
+  backend: virtual             # virtual | serial | can
+  max_stale_periods: 3         # the board's fail-safe: no valid duty for this many periods -> duty 0, latched
+  comm_timeout_ms: 100.0       # the host declares comm lost after this long without samples
+  virtual:
+    seed: 0                    # plant/chain noise seed of the in-process board
+    batch_ms: 2.0              # samples are delivered in batches of at most this long (wall clock)
+    chamber_phase: 0.0
+
+# ---------------------------------------------------------------- the real-time runtime (smad run)
+runtime:
+  rt_priority: 0               # SCHED_FIFO priority of the control thread; 0 = normal scheduling
+  lock_memory: false           # mlockall(MCL_CURRENT | MCL_FUTURE)
+  cpu_affinity: []             # CPUs for the process; empty = any
+  gc_freeze: true              # gc.freeze() after start-up, so collections skip the long-lived heap
+  gc_threshold0: 50000         # generation-0 threshold: fewer, equally short, collections
+  spin_us: 300.0               # busy-wait this long before each deadline instead of sleeping
+  transport_margin_ms: 1.0     # wait this long past the samples' board time for them to arrive
+  max_missed_deadlines: 3      # this many late control periods in a row is a fault
+  ring_seconds: 10.0           # acquisition ring buffer length
+
+# ---------------------------------------------------------------- the safety supervisor (every period)
+supervisor:
+  resistance_min_ohm: 4.3      # below: wire short (the V_d amplifier floor reads 4.15 ohm)
+  resistance_max_ohm: 7.5      # above: wire break / open circuit (scaled by the model's wire length)
+  supply_min_v: 8.0            # V_s while ON
+  supply_max_v: 13.0
+  tamb_min_c: -45.0            # thermocouple open/out of range
+  tamb_max_c: 70.0
+  wire_temp_max_c: 320.0       # estimated wire temperature limit
+  max_lost_samples_per_period: 20
+  unintended_fall_ohm: 0.03    # MAINTAIN: R falls this much over the window while T_ref and T~ are steady
+  unintended_window_s: 1.0
+  unintended_tref_steady_c: 1.0
+  unintended_settle_s: 2.0     # not in the first seconds of MAINTAIN: the preheat overshoot settles there
+  energy_window_s: 10.0        # I2t governor: mean power over this window is capped at
+  sustained_power_max_w: 8.0   #   this, by limiting the duty (not a fault)
 
 # ---------------------------------------------------------------- the trial protocol (7.2)
 trial:
@@ -158,3 +210,27 @@ trial:
   actuate_s: 10.0
   cooldown_s: 20.0
   no_priming_actuate_s: 20.0
+
+# ---------------------------------------------------------------- the API socket and logging (smad run, CLI)
+daemon:
+  socket_path: ""              # "" = automatic: $SMAD_SOCKET, $RUNTIME_DIRECTORY/smad.sock (systemd),
+                               # /run/smad/smad.sock (root), $XDG_RUNTIME_DIR/smad/smad.sock, /tmp/smad-$UID/
+  socket_mode: "0660"          # 0660 = owner and group may command the wire; 0600 = owner only
+  socket_group: ""             # group of the socket; "" = the daemon's own group (systemd Group=smad)
+  max_clients: 16              # further connections are told so and closed
+  max_line_bytes: 65536        # a longer request line is an error and closes the connection
+  max_json_depth: 16           # deeper nesting in a request is rejected
+  client_rate_hz: 50.0         # sustained requests per second per client ...
+  client_burst: 100            # ... with bursts of this many; beyond: rate_limited errors
+  subscriber_buffer_bytes: 262144  # unread stream a subscriber may have; beyond, state lines are dropped
+  client_timeout_s: 5.0        # CLI: how long to wait for a reply
+  log_level: info              # debug | info | warning | error | critical
+  log_format: auto             # auto (JSON unless stderr is a terminal) | json | console
+
+# ---------------------------------------------------------------- recordings (HDF5, smad record / export / plot)
+recording:
+  directory: ""                # "" = $STATE_DIRECTORY/recordings under systemd (/var/lib/smad), else ./runs
+  flush_interval_s: 0.5        # the file on disk is never more than this (plus one write) behind
+  raw_samples: true            # also record the 5 kHz sample stream (about 135 kB/s)
+  compression: none            # none | lzf | gzip; compression runs in the writer thread, holding the GIL
+  queue_items: 4096            # writer backlog (sample blocks + periods + events) before items are dropped

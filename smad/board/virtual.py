@@ -42,7 +42,6 @@ class VirtualBoard:
         self._queue: queue.Queue[np.ndarray] = queue.Queue(maxsize=4096)
         self._lock = threading.Lock()
         self._duties: dict[int, float] = {}
-        self._last_duty = 0.0
         self._status = BoardStatus(counters={"stale_duty": 0, "late_duty": 0, "queue_full": 0})
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -106,7 +105,6 @@ class VirtualBoard:
             self._status.failsafe_reason = ""
             self._status.stale_periods = 0
             self._duties.clear()
-            self._last_duty = 0.0
 
     def status(self) -> BoardStatus:
         with self._lock:
@@ -130,7 +128,6 @@ class VirtualBoard:
             self._status.failsafe = True
             self._status.failsafe_reason = reason
         self._duties.clear()
-        self._last_duty = 0.0
 
     def _duty_for(self, k: int) -> float:
         with self._lock:
@@ -138,18 +135,18 @@ class VirtualBoard:
             if self._status.failsafe:
                 self._duties.pop(k, None)
                 return 0.0
+            for old in [p for p in self._duties if p < k]:
+                del self._duties[old]
             if k in self._duties:
-                self._last_duty = self._duties.pop(k)
                 self._status.stale_periods = 0
-            elif k > 0:
+                return self._duties.pop(k)
+            # PROTOCOL.md: a period with no duty runs at 0 and a duty is never reused later
+            if k > 0:
                 self._status.stale_periods += 1
                 self._status.counters["stale_duty"] += 1
                 if self._status.stale_periods >= self.max_stale:
                     self._trip(f"no valid duty for {self._status.stale_periods} periods")
-                    return 0.0
-            for old in [p for p in self._duties if p < k]:
-                del self._duties[old]
-            return self._last_duty
+            return 0.0
 
     def _run(self) -> None:
         emu = self._emu

@@ -76,8 +76,10 @@ class Supervisor:
         period_s = 1.0 / cfg["rates"]["pwm_hz"]
         self.fall_ohm = sup["unintended_fall_ohm"]
         self.tref_steady_c = sup["unintended_tref_steady_c"]
+        self.settle_periods = round(sup["unintended_settle_s"] / period_s)
+        self._maintain_periods = 0
         n_window = max(2, round(sup["unintended_window_s"] / period_s) + 1)
-        self._window: deque[tuple[float, float]] = deque(maxlen=n_window)
+        self._window: deque[tuple[float, float, float]] = deque(maxlen=n_window)
         self.period_s = period_s
         n_energy = max(1, round(sup["energy_window_s"] / period_s))
         self._energy: deque[float] = deque(maxlen=n_energy)
@@ -87,6 +89,7 @@ class Supervisor:
 
     def reset(self) -> None:
         self._window.clear()
+        self._maintain_periods = 0
 
     def check(
         self, record: PeriodRecord, state: State, observables: Mapping[str, float], health: LoopHealth
@@ -122,34 +125,50 @@ class Supervisor:
             return None  # nothing measured this period (duty 0): R and V_s have nothing to say
         if sat & 2:
             return Fault("adc_saturation", "the V_s channel is at ADC full scale", {"supply_v": v})
-        if not (self.v_min <= v <= self.v_max) or math.isnan(r):
-            return Fault("supply_out_of_range", f"V_s = {v:.2f} V outside [{self.v_min}, {self.v_max}] V",
+        if math.isnan(r):
+            return Fault("supply_out_of_range", f"V_s = {v:.2f} V: no heating supply to measure with",
                          {"supply_v": v})
+        # a short also collapses V_s through the supply's source resistance: name the cause
         if sat & 1 or r > self.r_max:
             return Fault("wire_break", f"R_sma = {r:.3f} ohm above {self.r_max:.2f} ohm or V_d saturated",
                          {"resistance_ohm": r})
         if r < self.r_min:
             return Fault("wire_short", f"R_sma = {r:.3f} ohm below {self.r_min:.2f} ohm",
-                         {"resistance_ohm": r})
+                         {"resistance_ohm": r, "supply_v": v})
+        if not (self.v_min <= v <= self.v_max):
+            return Fault("supply_out_of_range", f"V_s = {v:.2f} V outside [{self.v_min}, {self.v_max}] V",
+                         {"supply_v": v})
         return None
 
     def _unintended(self, record: PeriodRecord, state: State, obs: Mapping[str, float]) -> Fault | None:
+        """R_sma falling while the controller holds T_ref and T~ steady: the wire is transforming.
+
+        Cooling toward a lower T_ref, a stress drop (T_ref follows T_peak down) and the settling of
+        the preheat overshoot all lower R legitimately; none of them keeps both temperatures still.
+        """
         t_ref = obs.get("t_ref_c", math.nan)
+        t_est = obs.get("t_est_c", math.nan)
         r = record.resistance_ohm
-        if state is not State.MAINTAIN or math.isnan(r) or math.isnan(t_ref):
+        if state is not State.MAINTAIN or math.isnan(r) or math.isnan(t_ref) or math.isnan(t_est):
             self._window.clear()
+            self._maintain_periods = 0 if state is not State.MAINTAIN else self._maintain_periods
             return None
-        self._window.append((r, t_ref))
+        self._maintain_periods += 1
+        if self._maintain_periods <= self.settle_periods:
+            return None
+        self._window.append((r, t_ref, t_est))
         if len(self._window) < self._window.maxlen:
             return None
         r0 = self._window[0][0]
         refs = [w[1] for w in self._window]
-        if max(refs) - min(refs) <= self.tref_steady_c and r0 - r > self.fall_ohm:
+        ests = [w[2] for w in self._window]
+        steady = max(refs) - min(refs) <= self.tref_steady_c and max(ests) - min(ests) <= self.tref_steady_c
+        if steady and r0 - r > self.fall_ohm:
             return Fault(
                 "unintended_actuation",
                 f"R_sma fell {1e3 * (r0 - r):.0f} mOhm in {len(self._window) * self.period_s:.1f} s "
                 f"with T_ref steady at {t_ref:.1f} C",
-                {"r_fall_ohm": r0 - r, "t_ref_c": t_ref},
+                {"r_fall_ohm": r0 - r, "t_ref_c": t_ref, "t_est_c": t_est},
             )
         return None
 

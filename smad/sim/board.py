@@ -99,7 +99,7 @@ class EmulatedBoards:
         self.length0_m = self.plant.length_m(self.plant.xi_m, self.plant.stress_mpa)
         self._sample_idx = np.arange(self.samples_per_period, dtype=np.uint64)
         self._t_us_step = np.uint64(round(self.dt_s * 1e6))
-        self._any_faults = any(s.faults for s in scenarios)
+        self.any_faults = any(s.faults for s in scenarios)
 
     @property
     def t_s(self) -> float:
@@ -113,14 +113,14 @@ class EmulatedBoards:
         mid = t0 + 0.5 * self.period_s
         rows = self.rows
         front = self.front
-        faults = [f.update(t0) for f in self.faults] if self._any_faults else [frozenset()] * rows
+        faults = [f.update(t0) for f in self.faults] if self.any_faults else [frozenset()] * rows
         tamb = np.array([a.advance(t0, self.period_s) for a in self.ambients])
         stress = np.array([ld.stress_mpa(mid) for ld in self.loads])
         h_factor = np.array([c.advance(self.period_s) for c in self.convection])
         ticks_on = np.array([p.ticks_on(d) for p, d in zip(self.pwms, duties, strict=True)])
-        emf = np.array([front.supply_emf(f) for f in faults]) if self._any_faults else np.full(rows, front.supply_v)
+        emf = np.array([front.supply_emf(f) for f in faults]) if self.any_faults else np.full(rows, front.supply_v)
         conducting = (
-            np.array([not ({"wire_break", "wire_short"} & f) for f in faults]) if self._any_faults else True
+            np.array([not ({"wire_break", "wire_short"} & f) for f in faults]) if self.any_faults else True
         )
         r, wire = self.plant.advance(
             ticks_on, n, self.dt_s, emf, front.series_ohm(), tamb, stress, h_factor, conducting
@@ -130,7 +130,7 @@ class EmulatedBoards:
         blocks["seq"] = seq
         blocks["t_us"] = seq * self._t_us_step
         displacement_mm = (self.length0_m - wire.length_m) * 1000.0
-        front.sample(blocks, t0, ticks_on, r, emf, tamb, displacement_mm, faults if self._any_faults else None)
+        front.sample(blocks, t0, ticks_on, r, emf, tamb, displacement_mm, faults if self.any_faults else None)
         self.period_index += 1
         return blocks, PeriodTruthRows(wire, tamb, ticks_on, faults)
 

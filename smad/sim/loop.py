@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from smad.board.samples import SAMPLE_DTYPE
 from smad.control.base import Command, Controller, Transition
 from smad.processing.processor import DataProcessor
 from smad.runtime.pipeline import CommandResult, ControlPipeline
@@ -24,6 +25,7 @@ from smad.runtime.supervisor import Fault
 from smad.sim.board import EmulatedBoards
 from smad.sim.scenario import Scenario
 
+_TRANSPORT = frozenset({"link_cut", "sample_stall"})
 _COLUMNS = (
     "t_s", "duty", "duty_cmd", "resistance_ohm", "supply_v", "tamb_c", "displacement_mm",
     "samples_used", "truth_temp_c", "truth_xi_m", "truth_stress_mpa", "truth_strain_pct",
@@ -127,9 +129,16 @@ def simulate_many(
     cutoff = control_cutoff_samples(cfg)
     t_control_offset = cutoff * boards.dt_s
     state = [_Trial(cfg, t, n, keep_samples) for t, n in zip(trials, n_periods, strict=True)]
+    empty = np.empty(0, dtype=SAMPLE_DTYPE)
     for k in range(total):
         t0 = boards.t_s
-        blocks, truth = boards.run_period([s.duty for s in state])
+        # Transport faults, as the board sees them: after a link cut no duty arrives, so each
+        # period runs at 0 (PROTOCOL.md); after a cut or a stall the host gets no samples.
+        silent = [bool(_TRANSPORT & f.update(t0)) for f in boards.faults] if boards.any_faults else None
+        duties = [s.duty for s in state]
+        if silent is not None:
+            duties = [0.0 if "link_cut" in f.active else d for f, d in zip(boards.faults, duties, strict=True)]
+        blocks, truth = boards.run_period(duties)
         rows = processor.reduce(blocks[:, :cutoff])
         wire = truth.wire
         for i, s in enumerate(state):
@@ -137,7 +146,10 @@ def simulate_many(
                 continue  # a shorter trial in the batch is done: its row idles at duty 0
             if s.samples is not None:
                 s.samples.append(blocks[i])
-            record = processor.record(rows, i, k, t0, cutoff)
+            if silent is not None and silent[i]:
+                record = processor.process(empty, k, t0)
+            else:
+                record = processor.record(rows, i, k, t0, cutoff)
             out = s.pipeline.step(record, s.due(t0 + t_control_offset))
             s.duty = out.duty
             s.cols[:, k] = (

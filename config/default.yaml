@@ -105,7 +105,8 @@ rates:
   duty_resolution: 0.005
   min_duty: 0.015
   dither: true
-  control_lead_ms: 4.0         # the controller runs this long before the next period starts
+  control_lead_ms: 6.0         # the controller runs this long before the next period starts (R uses the
+                               # first 34 ms of each period: every duty up to 85 % is measured whole)
 
 # ---------------------------------------------------------------- the controller
 controller:
@@ -146,9 +147,11 @@ controller:
   peak_lookahead_periods: 1.0  # predictive: how far ahead (in sample spacings) a vertex triggers
   psi_branch: hysteresis       # heating: Psi of the heating branch (6.9) | hysteresis: the frozen-fraction
                                # branch the wire is really on after passing the peak (see control/inverse_model.py)
-  stress_rise_rate_mpa_s: 1.0  # MAINTAIN: a rising stress estimate is followed this slowly ...
-  stress_step_detect_mpa: 60.0 # ... unless it rose this much within stress_step_window_s (a load change)
-  stress_step_window_s: 0.5    # (falling estimates are always followed at once; see control/priming.py)
+  thermal_guard: true          # false = the thesis: act on every stress reading at once. true = smad:
+  stress_rise_rate_mpa_s: 1.0  # MAINTAIN: a stress reading that rises slowly is believed this slowly
+                               # (the rest is read as a wire running hot; see control/priming.py) ...
+  stress_step_rate_mpa_s: 120.0    # ... but a change faster than this is a load change, believed at once
+  guard_release_c_s: 1.0       # the "running hot" reading is dropped no faster than this
   peak_search_margin_c: 30.0   # trg.R only counts within [f(min stress) - this, f(max stress) + this];
                                # no peak by the top of that window is a fault
   cooldown_margin_c: 2.0       # COOLDOWN -> IDLE once the estimate is this close to T_amb
@@ -168,7 +171,8 @@ controller:
 board:
   backend: virtual             # virtual | serial | can
   max_stale_periods: 3         # the board's fail-safe: no valid duty for this many periods -> duty 0, latched
-  comm_timeout_ms: 100.0       # the host declares comm lost after this long without samples
+  comm_timeout_ms: 50.0        # comm lost after this long without samples (batches normally come every 2 ms;
+                               # larger tolerates scheduler hiccups, smaller detects a cut link sooner)
   virtual:
     seed: 0                    # plant/chain noise seed of the in-process board
     batch_ms: 2.0              # samples are delivered in batches of at most this long (wall clock)
@@ -182,6 +186,7 @@ runtime:
   gc_freeze: true              # gc.freeze() after start-up, so collections skip the long-lived heap
   gc_threshold0: 50000         # generation-0 threshold: fewer, equally short, collections
   spin_us: 300.0               # busy-wait this long before each deadline instead of sleeping
+  gil_switch_interval_us: 250.0  # how soon a waking control thread gets the GIL from a busy thread
   transport_margin_ms: 1.0     # wait this long past the samples' board time for them to arrive
   max_missed_deadlines: 3      # this many late control periods in a row is a fault
   ring_seconds: 10.0           # acquisition ring buffer length

@@ -104,6 +104,7 @@ RANGES: dict[str, tuple[float, float] | frozenset[str]] = {
     "runtime.rt_priority": (0, 99),
     "runtime.gc_threshold0": (100, 10_000_000),
     "runtime.spin_us": (0.0, 5000.0),
+    "runtime.gil_switch_interval_us": (50.0, 10000.0),
     "runtime.transport_margin_ms": (0.0, 20.0),
     "runtime.max_missed_deadlines": (1, 1000),
     "runtime.ring_seconds": (1.0, 600.0),

@@ -7,19 +7,19 @@ A controller knows nothing of clocks, threads or backends: the same object runs 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 from typing import Any, Protocol
 
 from smad.processing.record import PeriodRecord
 
 
-class Command(str, Enum):
+class Command(StrEnum):
     ARM = "arm"            # IDLE -> PREHEAT (start priming)
     ACTUATE = "actuate"    # MAINTAIN (or IDLE for no-priming) -> ACTUATE
     RELEASE = "release"    # any heating state -> COOLDOWN (duty 0)
 
 
-class State(str, Enum):
+class State(StrEnum):
     IDLE = "IDLE"
     PREHEAT = "PREHEAT"
     MAINTAIN = "MAINTAIN"

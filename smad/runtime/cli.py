@@ -255,6 +255,7 @@ def bench_loop(args: argparse.Namespace) -> int:
             "p999": timing.get("lateness_p999_us"), "max": timing.get("lateness_max_us"),
         },
         "compute_us": {"mean": timing.get("compute_mean_us"), "max": timing.get("compute_max_us")},
+        "sample_wait_us": {"mean": timing.get("sample_wait_mean_us"), "max": timing.get("sample_wait_max_us")},
         "periods": timing.get("periods"),
         "sample_gaps": runtime.acq.stats.lost,
         "missed_periods": timing.get("missed_periods"),
@@ -262,6 +263,8 @@ def bench_loop(args: argparse.Namespace) -> int:
         "cpu_pct": round(100.0 * cpu_s / wall_s, 1),
         "cpu_pct_without_virtual_board": round(100.0 * (cpu_s - board_cpu_s) / wall_s, 1),
         "final_state": runtime.pipeline.state.value,
+        "fault": None if runtime.pipeline.fault is None else f"{runtime.pipeline.fault.name}: "
+        f"{runtime.pipeline.fault.reason}",
         "goal": {"p99_us": 1000, "max_us": 5000, "sample_gaps": 0, "missed_periods": 0, "cpu_pct": 25},
     }
     print(json.dumps(result) if args.json else json.dumps(result, indent=2))

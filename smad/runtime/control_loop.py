@@ -36,6 +36,7 @@ class LoopTiming:
     late_windows: int = 0            # the window's samples were not all there in time
     lateness_us: np.ndarray = field(default_factory=lambda: np.zeros(_STATS_CAPACITY))
     compute_us: np.ndarray = field(default_factory=lambda: np.zeros(_STATS_CAPACITY))
+    wait_us: np.ndarray = field(default_factory=lambda: np.zeros(_STATS_CAPACITY))
     missed_in_row: int = 0
     rt_priority: str = "off"
 
@@ -43,6 +44,7 @@ class LoopTiming:
         n = min(self.periods, _STATS_CAPACITY)
         late = self.lateness_us[:n]
         comp = self.compute_us[:n]
+        wait = self.wait_us[:n]
         if n == 0:
             return {"periods": 0}
         p50, p99, p999 = np.percentile(late, [50, 99, 99.9])
@@ -54,6 +56,8 @@ class LoopTiming:
             "lateness_p99_us": round(float(p99), 1),
             "lateness_p999_us": round(float(p999), 1),
             "lateness_max_us": round(float(late.max()), 1),
+            "sample_wait_mean_us": round(float(wait.mean()), 1),
+            "sample_wait_max_us": round(float(wait.max()), 1),
             "compute_mean_us": round(float(comp.mean()), 1),
             "compute_max_us": round(float(comp.max()), 1),
         }
@@ -91,8 +95,13 @@ class ControlLoop:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="control", daemon=True)
         self._host_failsafe = False
+        self._lost_seen = 0
         self.last_outcome: PeriodOutcome | None = None
         self.error: BaseException | None = None
+
+    def note_host_failsafe(self) -> None:
+        """The host itself asked the board for its fail-safe (shutdown): not a board fault."""
+        self._host_failsafe = True
 
     def start(self, epoch_ns: int) -> None:
         self.epoch_ns = epoch_ns
@@ -154,6 +163,7 @@ class ControlLoop:
             give_up = self.epoch_ns + (k + 1) * self.period_ns - 1_000_000
             if not self.acq.wait_for(last_seq, give_up):
                 timing.late_windows += 1
+            got = time.monotonic_ns()
             window = self.acq.ring.window(k * self.n, self.cutoff)
             while True:
                 try:
@@ -172,13 +182,15 @@ class ControlLoop:
                     break
             board_status = self.board.status()
             since_ns = woke - (self.acq.stats.last_arrival_ns or self.epoch_ns)
+            lost_total = self.acq.stats.lost
             health = LoopHealth(
-                lost_samples=self.cutoff - len(window),
+                lost_samples=lost_total - self._lost_seen,
                 missed_in_row=timing.missed_in_row,
                 board_failsafe=board_status.failsafe and not self._host_failsafe,
                 board_failsafe_reason=board_status.failsafe_reason,
                 since_last_sample_ms=since_ns * 1e-6,
             )
+            self._lost_seen = lost_total
             was_faulted = self.pipeline.fault is not None
             outcome = self.pipeline.period(window, k, k * self.period_ns * 1e-9, [c for c, _ in pending], health)
             # safe first: a new fault stops the PWM now, not at the next period
@@ -194,7 +206,8 @@ class ControlLoop:
             self._answer(pending, outcome.results)
             i = k % _STATS_CAPACITY
             timing.lateness_us[i] = (woke - deadline) * 1e-3
-            timing.compute_us[i] = (done - woke) * 1e-3
+            timing.compute_us[i] = (done - got) * 1e-3
+            timing.wait_us[i] = (got - woke) * 1e-3
             timing.periods = k + 1
             if done > period_start + self.period_ns:  # period k+1 started before its duty was sent
                 timing.missed_periods += 1

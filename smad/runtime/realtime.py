@@ -11,6 +11,7 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import sys
 import time
 from collections.abc import Mapping
 from typing import Any
@@ -39,6 +40,10 @@ def apply_process_settings(runtime: Mapping[str, Any]) -> dict[str, str]:
                 result["lock_memory"] = "ok"
         except OSError as exc:
             result["lock_memory"] = f"skipped: {exc}"
+    # CPython's default 5 ms switch interval would let a busy thread (the recorder, the virtual
+    # board) hold the GIL for a whole tenth of a period while the control thread waits
+    sys.setswitchinterval(runtime["gil_switch_interval_us"] * 1e-6)
+    result["gil_switch_interval_us"] = "ok"
     gc.set_threshold(runtime["gc_threshold0"], 10, 10)
     result["gc_threshold0"] = "ok"
     return result

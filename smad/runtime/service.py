@@ -84,10 +84,18 @@ class Runtime:
         self._stopping = True
         # safe first: the PWM goes to 0 before anything else is torn down
         try:
+            self.loop.note_host_failsafe()
             self.board.failsafe(f"daemon {reason}")
         except Exception as exc:
             self._log("error", "board fail-safe on stop failed", error=repr(exc))
         self.loop.stop()
+        board_status = self.board.status()
+        if self.recorder is not None:
+            self.recorder.add_event("stop", {
+                "reason": reason, "board_failsafe": board_status.failsafe,
+                "board_failsafe_reason": board_status.failsafe_reason,
+                "last_duty_sent": self.loop.last_outcome.duty if self.loop.last_outcome else 0.0,
+            })
         try:
             self.board.close()
         finally:

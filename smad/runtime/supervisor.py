@@ -49,7 +49,7 @@ class Fault:
 
 @dataclass(frozen=True)
 class LoopHealth:
-    lost_samples: int            # samples of this period's window that never arrived
+    lost_samples: int            # samples lost (sequence gaps) since the previous period
     missed_in_row: int           # consecutive control periods that started late beyond tolerance
     board_failsafe: bool
     board_failsafe_reason: str
@@ -97,7 +97,7 @@ class Supervisor:
         """The first fault present in this period, or None."""
         if health.board_failsafe:
             return Fault("board_failsafe", f"board fail-safe: {health.board_failsafe_reason}")
-        if health.since_last_sample_ms > self.comm_timeout_ms or record.samples_total == 0:
+        if health.since_last_sample_ms > self.comm_timeout_ms:
             return Fault("comm_lost", f"no samples for {health.since_last_sample_ms:.0f} ms",
                          {"since_last_sample_ms": health.since_last_sample_ms})
         if health.lost_samples > self.max_lost:

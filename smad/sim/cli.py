@@ -75,6 +75,14 @@ def _bench_plant_cmd(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_faults_cmd(args: argparse.Namespace) -> int:
+    from smad.sim.fault_report import bench_faults
+
+    result = bench_faults(config_from_args(args))
+    print(json.dumps(result) if args.json else json.dumps(result, indent=2))
+    return 0
+
+
 def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
     bench = group(sub, "bench", "benchmarks: print figures, never pass/fail")
     p = bench.add_parser(
@@ -91,3 +99,10 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
                    help="independent boards advanced in lockstep as one numpy batch, as campaigns do")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_bench_plant_cmd)
+    f = bench.add_parser(
+        "faults", parents=[common], help="detection latency of every injectable fault (simulated time)",
+        description="Inject each fault of `smad run --inject` into a primed wire at three phases of the "
+        "PWM period and report how long the supervisor took to latch FAULT and the largest duty after.",
+    )
+    f.add_argument("--json", action="store_true", help="print one JSON object")
+    f.set_defaults(func=_bench_faults_cmd)

@@ -20,8 +20,8 @@ import numpy as np
 from smad.board.samples import SAMPLE_DTYPE
 from smad.control.base import Command, Controller, Transition
 from smad.processing.processor import DataProcessor
-from smad.runtime.pipeline import CommandResult, ControlPipeline
-from smad.runtime.supervisor import Fault
+from smad.runtime.pipeline import HEALTHY, CommandResult, ControlPipeline
+from smad.runtime.supervisor import Fault, LoopHealth
 from smad.sim.board import EmulatedBoards
 from smad.sim.scenario import Scenario
 
@@ -87,6 +87,7 @@ class _Trial:
                               key=lambda x: x[0])
         self.ci = 0
         self.duty = 0.0
+        self.last_sample_t_s = 0.0
         self.cols = np.full((len(_COLUMNS), n_periods), np.nan)
         self.states: list[str] = []
         self.obs: dict[str, np.ndarray] = {}
@@ -146,11 +147,14 @@ def simulate_many(
                 continue  # a shorter trial in the batch is done: its row idles at duty 0
             if s.samples is not None:
                 s.samples.append(blocks[i])
+            health = HEALTHY
             if silent is not None and silent[i]:
                 record = processor.process(empty, k, t0)
+                health = LoopHealth(0, 0, False, "", (t0 + t_control_offset - s.last_sample_t_s) * 1e3)
             else:
                 record = processor.record(rows, i, k, t0, cutoff)
-            out = s.pipeline.step(record, s.due(t0 + t_control_offset))
+                s.last_sample_t_s = t0 + t_control_offset
+            out = s.pipeline.step(record, s.due(t0 + t_control_offset), health)
             s.duty = out.duty
             s.cols[:, k] = (
                 t0, truth.ticks_on[i] / boards.samples_per_period, out.duty, record.resistance_ohm,

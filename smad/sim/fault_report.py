@@ -1,0 +1,83 @@
+"""Fault injection in simulated time: when each injected fault was detected and what followed."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from smad.chain.faults import FAULT_NAMES, FaultSpec
+from smad.sim.loop import SimResult, control_cutoff_samples
+
+
+def fault_outcomes(cfg: Mapping[str, Any], specs: Sequence[FaultSpec], sim: SimResult) -> list[dict[str, Any]]:
+    """One entry per injected fault: {name, injected_at_s, detected_at_s, detected_as, latency_ms,
+    state_after, max_duty_after}. detected_at_s is when the control step that latched it ran."""
+    control_offset_s = control_cutoff_samples(cfg) / cfg["rates"]["sample_hz"]
+    out = []
+    for spec in specs:
+        hit = next(((t, f) for t, f in sim.faults if t + control_offset_s >= spec.t_s), None)
+        if hit is None:
+            out.append({"name": spec.name, "injected_at_s": spec.t_s, "detected_at_s": None,
+                        "detected_as": None, "latency_ms": None, "state_after": sim.state[-1] if sim.state else None,
+                        "max_duty_after": _max_after(sim, spec.t_s)})
+            continue
+        t_detect = hit[0] + control_offset_s
+        k = int(np.searchsorted(sim.t_s, hit[0]))
+        out.append({
+            "name": spec.name,
+            "injected_at_s": spec.t_s,
+            "detected_at_s": round(t_detect, 4),
+            "detected_as": hit[1].name,
+            "latency_ms": round((t_detect - spec.t_s) * 1e3, 1),
+            "state_after": sim.state[min(k, len(sim.state) - 1)],
+            # the duty the board ran in every period after the one in which it was detected
+            "max_duty_after": float(np.max(sim.duty[k + 1:])) if k + 1 < len(sim.duty) else 0.0,
+        })
+    return out
+
+
+def _max_after(sim: SimResult, t_s: float) -> float:
+    k = int(np.searchsorted(sim.t_s, t_s))
+    return float(np.max(sim.duty[k:])) if k < len(sim.duty) else math.nan
+
+
+def bench_faults(cfg: Mapping[str, Any], seeds: Sequence[int] = (1, 2, 3)) -> dict[str, Any]:
+    """Inject every fault while the wire is primed, at several phases of the PWM period."""
+    from smad.control.base import Command
+    from smad.control.registry import make_controller
+    from smad.sim.loop import TrialInput, simulate_many
+    from smad.sim.scenario import Scenario
+
+    trials, specs = [], []
+    for name in FAULT_NAMES:
+        for j, seed in enumerate(seeds):
+            # spread the onsets over the PWM period: before, inside and after the ON window
+            spec = FaultSpec(name, 15.0 + 0.001 + 0.04 * j / len(seeds))
+            specs.append(spec)
+            trials.append(TrialInput(
+                make_controller(cfg, "priming"), Scenario(tamb_c=0.0, stress_mpa=189.0, faults=(spec,)),
+                seed, 17.0, ((2.0, Command.ARM),),
+            ))
+    results = simulate_many(cfg, trials)
+    per_fault: dict[str, Any] = {}
+    for spec, sim in zip(specs, results, strict=True):
+        (row,) = fault_outcomes(cfg, [spec], sim)
+        entry = per_fault.setdefault(spec.name, {"latency_ms": [], "detected_as": set(), "max_duty_after": 0.0})
+        entry["latency_ms"].append(row["latency_ms"])
+        entry["detected_as"].add(row["detected_as"])
+        entry["max_duty_after"] = max(entry["max_duty_after"], row["max_duty_after"])
+    summary = {}
+    for name, e in per_fault.items():
+        lat = [x for x in e["latency_ms"] if x is not None]
+        summary[name] = {
+            "detected": len(lat) == len(e["latency_ms"]),
+            "detected_as": sorted(x for x in e["detected_as"] if x),
+            "latency_ms_max": max(lat) if lat else None,
+            "latency_ms_mean": round(sum(lat) / len(lat), 1) if lat else None,
+            "max_duty_after": e["max_duty_after"],
+        }
+    return {"clock": "simulated", "control_period_ms": 1e3 / cfg["rates"]["pwm_hz"], "goal_latency_ms": 80.0,
+            "faults": summary}

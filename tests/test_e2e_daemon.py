@@ -1,0 +1,156 @@
+"""The daemon end to end on the wall clock: a real `smad run` subprocess on the virtual board."""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from smad.config import load_config
+from smad.control.base import Command
+from smad.daemon.client import Client, ClientError, CommandRefused
+from smad.experiments.metrics import actuation_delay_s
+from smad.runtime.recorder import read_recording
+
+pytestmark = pytest.mark.slow
+
+SETTINGS = [
+    "environment.chamber.setpoint_c=0", "board.virtual.seed=11", "board.virtual.chamber_phase=0.25",
+]
+
+
+def _start(tmp_path: Path, extra: list[str] = ()) -> tuple[subprocess.Popen, Path]:
+    sock = tmp_path / "smad.sock"
+    cmd = [sys.executable, "-m", "smad.cli", "run", "--backend", "virtual",
+           "--set", f"daemon.socket_path={sock}", "--set", f"recording.directory={tmp_path}",
+           "--set", "daemon.log_format=json", *[a for s in SETTINGS for a in ("--set", s)], *extra]
+    log = open(tmp_path / "daemon.log", "w")  # noqa: SIM115 - lives as long as the process
+    proc = subprocess.Popen(cmd, stdout=log, stderr=log)
+    end = time.monotonic() + 20
+    while time.monotonic() < end:
+        assert proc.poll() is None, (tmp_path / "daemon.log").read_text()
+        try:
+            with Client(sock, timeout_s=2) as c:
+                if c.request("status").get("state") == "IDLE":
+                    return proc, sock
+        except ClientError:
+            pass
+        time.sleep(0.05)
+    proc.kill()
+    raise AssertionError("daemon did not come up: " + (tmp_path / "daemon.log").read_text())
+
+
+def _wait_state(c: Client, state: str, timeout_s: float) -> dict:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        st = c.request("status")
+        if st["state"] == state:
+            return st
+        time.sleep(0.04)
+    raise AssertionError(f"never reached {state}: {st}")
+
+
+def test_arm_prime_actuate_record_and_sim_agreement(tmp_path):
+    proc, sock = _start(tmp_path)
+    try:
+        with Client(sock, timeout_s=5) as c:
+            # refused in the wrong state, and nothing changes
+            with pytest.raises(CommandRefused) as exc:
+                c.request("actuate")
+            assert exc.value.code == "wrong_state"
+            with pytest.raises(CommandRefused) as exc:
+                c.request("fault-clear")
+            assert c.request("status")["state"] == "IDLE"
+            with pytest.raises(CommandRefused) as exc:
+                c.request("warp", {})
+            assert exc.value.code == "unknown_command"
+            c.request("arm")
+            primed = _wait_state(c, "MAINTAIN", 15.0)
+            assert primed["fault"] is None
+            time.sleep(3.0)
+            c.request("actuate")
+            time.sleep(2.5)
+            c.request("release")
+            time.sleep(0.3)
+            status = c.request("status")
+            assert status["acquisition"]["lost"] == 0
+            path = Path(c.request("record-stop")["path"])
+            c.request("shutdown")
+        assert proc.wait(timeout=15) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+    rec = read_recording(path)
+    periods = rec.periods
+    transitions = [e["data"] for e in rec.events if e["kind"] == "transition"]
+    k_arm = next(t["period_index"] for t in transitions if t["to"] == "PREHEAT")
+    k_act = next(t["period_index"] for t in transitions if t["to"] == "ACTUATE")
+    t_cmd = float(periods["t_s"][periods["period_index"] == k_act][0]) + 0.04
+    t_ad_daemon = actuation_delay_s(periods["t_s"], periods["resistance_ohm"], t_cmd)
+    assert 0.0 < t_ad_daemon < 1.5
+
+    # the same conditions in simulated time: same seed, commands at the same control steps
+    from smad.control.registry import make_controller
+    from smad.sim.loop import simulate
+    from smad.sim.scenario import scenario_from_config
+
+    cfg = load_config(sets=SETTINGS)
+    step = 0.034  # the control step of period k runs at k*T + 34 ms (6 ms lead)
+    sim = simulate(
+        cfg, make_controller(cfg), scenario_from_config(cfg), seed=cfg["board"]["virtual"]["seed"],
+        duration_s=(k_act + 40) * 0.04,
+        commands=[(k_arm * 0.04 + step, Command.ARM), (k_act * 0.04 + step, Command.ACTUATE)],
+    )
+    t_ad_sim = actuation_delay_s(sim.t_s, sim.resistance_ohm, t_cmd)
+    assert abs(t_ad_daemon - t_ad_sim) <= 0.04 + 1e-9, (t_ad_daemon, t_ad_sim)
+    # and the records themselves agree before the command: same wire, same noise
+    n = min(len(periods), len(sim.t_s), k_act)
+    r_daemon = periods["resistance_ohm"][:n]
+    ok = np.isfinite(r_daemon) & np.isfinite(sim.resistance_ohm[:n])
+    assert np.nanmax(np.abs(r_daemon[ok] - sim.resistance_ohm[:n][ok])) < 0.01
+
+
+def test_sigterm_leaves_duty_zero_and_file_closed(tmp_path):
+    proc, sock = _start(tmp_path)
+    with Client(sock, timeout_s=5) as c:
+        c.request("arm")
+        _wait_state(c, "PREHEAT", 5.0)
+        path = Path(c.request("status")["recording"])
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=15) == 0
+    rec = read_recording(path)  # opens: the file was closed cleanly
+    stop = [e["data"] for e in rec.events if e["kind"] == "stop"]
+    assert stop and stop[0]["board_failsafe"] is True
+    assert not sock.exists()
+
+
+def test_malformed_requests_are_refused_and_change_nothing(tmp_path):
+    proc, sock = _start(tmp_path)
+    try:
+        raw = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        raw.connect(str(sock))
+        raw.settimeout(5)
+        raw.sendall(b"this is not json\n" + json.dumps({"cmd": "arm", "args": [1]}).encode() + b"\n")
+        replies = b""
+        while replies.count(b"\n") < 2:
+            replies += raw.recv(4096)
+        lines = [json.loads(x) for x in replies.splitlines()]
+        assert [m["ok"] for m in lines] == [False, False]
+        assert {m["error"]["code"] for m in lines} == {"bad_request"}
+        raw.close()
+        with Client(sock, timeout_s=5) as c:
+            st = c.request("status")
+            assert st["state"] == "IDLE"
+            c.request("shutdown")
+        assert proc.wait(timeout=15) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()

@@ -16,6 +16,10 @@ from smad.config import Config, ConfigError, load_config
 # One module per area; each exposes register(subparsers, common) -> None. Add yours here.
 REGISTRARS: tuple[str, ...] = (
     "smad.sim.cli",
+    "smad.experiments.cli",
+    "smad.daemon.cli",
+    "smad.runtime.recording_cli",
+    "smad.runtime.cli",
 )
 
 EPILOG = """\

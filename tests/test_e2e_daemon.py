@@ -93,7 +93,7 @@ def test_arm_prime_actuate_record_and_sim_agreement(tmp_path):
     transitions = [e["data"] for e in rec.events if e["kind"] == "transition"]
     k_arm = next(t["period_index"] for t in transitions if t["to"] == "PREHEAT")
     k_act = next(t["period_index"] for t in transitions if t["to"] == "ACTUATE")
-    t_cmd = float(periods["t_s"][periods["period_index"] == k_act][0]) + 0.04
+    t_cmd = (k_act + 1) * 0.04  # the period after the one whose record took the command
     t_ad_daemon = actuation_delay_s(periods["t_s"], periods["resistance_ohm"], t_cmd)
     assert 0.0 < t_ad_daemon < 1.5
 
@@ -112,10 +112,12 @@ def test_arm_prime_actuate_record_and_sim_agreement(tmp_path):
     t_ad_sim = actuation_delay_s(sim.t_s, sim.resistance_ohm, t_cmd)
     assert abs(t_ad_daemon - t_ad_sim) <= 0.04 + 1e-9, (t_ad_daemon, t_ad_sim)
     # and the records themselves agree before the command: same wire, same noise
-    n = min(len(periods), len(sim.t_s), k_act)
-    r_daemon = periods["resistance_ohm"][:n]
-    ok = np.isfinite(r_daemon) & np.isfinite(sim.resistance_ohm[:n])
-    assert np.nanmax(np.abs(r_daemon[ok] - sim.resistance_ohm[:n][ok])) < 0.01
+    k = periods["period_index"].astype(int)
+    sel = k < min(k_act, len(sim.t_s))
+    r_daemon, r_sim = periods["resistance_ohm"][sel], sim.resistance_ohm[k[sel]]
+    ok = np.isfinite(r_daemon) & np.isfinite(r_sim)
+    assert ok.sum() > 50
+    assert np.max(np.abs(r_daemon[ok] - r_sim[ok])) < 0.01
 
 
 def test_sigterm_leaves_duty_zero_and_file_closed(tmp_path):

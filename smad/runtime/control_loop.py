@@ -95,13 +95,15 @@ class ControlLoop:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="control", daemon=True)
         self._host_failsafe = False
+        self._shutdown = False
         self._lost_seen = 0
         self.last_outcome: PeriodOutcome | None = None
         self.error: BaseException | None = None
 
     def note_host_failsafe(self) -> None:
-        """The host itself asked the board for its fail-safe (shutdown): not a board fault."""
-        self._host_failsafe = True
+        """Shutdown: the host is about to trip the board itself. Stop the loop, never re-arm."""
+        self._stop.set()
+        self._shutdown = True
 
     def start(self, epoch_ns: int) -> None:
         self.epoch_ns = epoch_ns
@@ -186,7 +188,7 @@ class ControlLoop:
             health = LoopHealth(
                 lost_samples=lost_total - self._lost_seen,
                 missed_in_row=timing.missed_in_row,
-                board_failsafe=board_status.failsafe and not self._host_failsafe,
+                board_failsafe=board_status.failsafe and not (self._host_failsafe or self._shutdown),
                 board_failsafe_reason=board_status.failsafe_reason,
                 since_last_sample_ms=since_ns * 1e-6,
             )
@@ -198,6 +200,8 @@ class ControlLoop:
                 if not self._host_failsafe:
                     self.board.failsafe(outcome.new_fault.name if outcome.new_fault else "latched fault")
                     self._host_failsafe = True
+            elif self._shutdown:
+                pass  # the board stays latched: the host tripped it on purpose
             elif self._host_failsafe or (was_faulted and self.pipeline.fault is None):
                 self.board.rearm()
                 self._host_failsafe = False

@@ -1,0 +1,1 @@
+"""The daemon's outside: Unix-socket API (server, client, CLI), sd_notify, and the DaemonCore contract."""

@@ -1,0 +1,207 @@
+"""The contract between the API server and the runtime that owns the wire.
+
+The runtime (smad/runtime, `smad run`) implements DaemonCore; the server in smad/daemon/server.py
+calls it from its own worker thread, never from the control thread, and publishes the runtime's
+25 Hz state lines to subscribers. Everything that crosses the socket is described here, so the
+server, the client, the CLI and the runtime agree on one set of names.
+
+Argument *shapes* (types, required keys) are checked by `validate_args` before the core sees a
+request; the core checks *meaning* (is the key settable, is the value in range, is the command
+allowed in this state) and raises CommandError. A refused command must change nothing.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from typing import Any, Protocol, TypedDict
+
+
+class CommandError(Exception):
+    """A request the daemon refused. `code` is machine-readable, `message` is for the engineer."""
+
+    def __init__(self, code: str, message: str) -> None:
+        super().__init__(f"{code}: {message}")
+        self.code = code
+        self.message = message
+
+    def to_dict(self) -> dict[str, str]:
+        return {"code": self.code, "message": self.message}
+
+
+# Error codes. The runtime raises the first four; the server produces the rest itself.
+WRONG_STATE = "wrong_state"          # e.g. actuate while IDLE, arm while FAULT
+BAD_VALUE = "bad_value"              # a set/record value the core rejects (unknown key, out of range)
+BAD_REQUEST = "bad_request"          # malformed JSON, wrong types, unexpected arguments
+UNKNOWN_COMMAND = "unknown_command"
+LINE_TOO_LONG = "line_too_long"      # then the server drops the connection
+RATE_LIMITED = "rate_limited"        # this client sent requests faster than its budget
+BUSY = "busy"                        # the command queue is full; nothing was done
+TOO_MANY_CLIENTS = "too_many_clients"
+INTERNAL = "internal"                # the core raised something that is not a CommandError
+
+# Commands the runtime implements, with the argument names each accepts: name -> (required, optional).
+CORE_COMMANDS: dict[str, tuple[frozenset[str], frozenset[str]]] = {
+    "arm": (frozenset(), frozenset()),
+    "actuate": (frozenset(), frozenset()),
+    "release": (frozenset(), frozenset()),
+    "fault-clear": (frozenset(), frozenset()),
+    "set": (frozenset({"key", "value"}), frozenset()),
+    "record-start": (frozenset(), frozenset({"label"})),
+    "record-stop": (frozenset(), frozenset()),
+    "shutdown": (frozenset(), frozenset()),
+}
+# Handled by the server itself ("status" is answered from DaemonCore.status()).
+SERVER_COMMANDS: dict[str, tuple[frozenset[str], frozenset[str]]] = {
+    "status": (frozenset(), frozenset()),
+    "subscribe": (frozenset(), frozenset()),
+    "ping": (frozenset(), frozenset()),
+}
+ALL_COMMANDS = {**SERVER_COMMANDS, **CORE_COMMANDS}
+
+# A recording label becomes part of a file name: keep it to a safe alphabet.
+LABEL_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
+SET_KEY_PATTERN = re.compile(r"[a-z][a-z0-9_]*(\.[a-z][a-z0-9_]*){0,7}")
+MAX_SET_STRING = 256
+
+
+def validate_args(name: str, args: Any) -> dict[str, Any]:
+    """Check the shape of a command's arguments; return them or raise CommandError.
+
+    Raises UNKNOWN_COMMAND for a name not in ALL_COMMANDS and BAD_REQUEST for anything else
+    wrong, so the core only ever sees well-formed arguments.
+    """
+    if name not in ALL_COMMANDS:
+        raise CommandError(UNKNOWN_COMMAND, f"unknown command {name!r}; known: {', '.join(ALL_COMMANDS)}")
+    if not isinstance(args, dict):
+        raise CommandError(BAD_REQUEST, f"'args' must be an object, got {_json_type(args)}")
+    required, optional = ALL_COMMANDS[name]
+    missing = sorted(required - args.keys())
+    if missing:
+        raise CommandError(BAD_REQUEST, f"{name}: missing argument(s) {', '.join(missing)}")
+    extra = sorted(set(args) - required - optional)
+    if extra:
+        raise CommandError(BAD_REQUEST, f"{name}: unexpected argument(s) {', '.join(map(str, extra))}")
+    if name == "set":
+        key, value = args["key"], args["value"]
+        if not isinstance(key, str) or not SET_KEY_PATTERN.fullmatch(key):
+            raise CommandError(BAD_REQUEST, f"set: 'key' must be a dotted config key, got {key!r:.80}")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise CommandError(BAD_REQUEST, f"set {key}: value must be finite")
+        if isinstance(value, str) and len(value) > MAX_SET_STRING:
+            raise CommandError(BAD_REQUEST, f"set {key}: string value longer than {MAX_SET_STRING}")
+        if not isinstance(value, (bool, int, float, str)) and not _is_number_list(value):
+            raise CommandError(
+                BAD_REQUEST, f"set {key}: value must be a number, bool, string or list of numbers"
+            )
+    if name == "record-start" and "label" in args:
+        label = args["label"]
+        if not isinstance(label, str) or not LABEL_PATTERN.fullmatch(label):
+            raise CommandError(
+                BAD_REQUEST, "record-start: 'label' must be 1-64 characters of A-Z a-z 0-9 _ . -"
+            )
+    return args
+
+
+def _is_number_list(value: Any) -> bool:
+    return (
+        isinstance(value, list)
+        and len(value) <= 16
+        and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value
+        )
+    )
+
+
+def _json_type(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "boolean"
+    if isinstance(value, (int, float)):
+        return "number"
+    if isinstance(value, str):
+        return "string"
+    if isinstance(value, list):
+        return "array"
+    return "object"
+
+
+class LoopStats(TypedDict, total=False):
+    """Timing of the 25 Hz loop as the runtime publishes it (smad/runtime/control_loop.py)."""
+
+    periods: int                 # control periods run since start
+    overruns: int                # periods missed (computation or wake-up past the deadline)
+    late_windows: int            # periods whose samples arrived late
+    samples_lost: int            # 5 kHz samples the acquisition thread counted as lost
+    lateness_us: float           # this period's wake-up lateness behind its deadline
+    compute_us: float            # this period's controller + supervisor compute time
+
+
+class PublishedState(TypedDict, total=False):
+    """What the runtime passes to server.publish() each period and returns from status().
+
+    Every key is optional for the server and the CLI (they show "-" for a missing one); the
+    runtime is free to add more. Floats may be NaN (the server sends them as null). status()
+    may also carry "loop_summary" (LoopTiming.summary()) and "recording_stats"
+    (Recorder.stats()), which `smad status` shows; the server adds "api" (ApiServer.stats()).
+    """
+
+    state: str                   # smad.control.base.State value, e.g. "MAINTAIN"
+    controller: str              # controller.name
+    period_index: int
+    t_s: float                   # board time of the period
+    tamb_c: float                # T_amb
+    resistance_ohm: float        # R_sma (NaN when the period had no usable ON sample)
+    supply_v: float
+    t_est_c: float               # T~, the controller's wire-temperature estimate
+    t_ref_c: float               # T_ref
+    t_peak_c: float
+    duty: float                  # duty commanded for the next period, 0..1
+    duty_applied: float          # duty the board ran in this period (after dither)
+    power_w: float
+    stress_est_mpa: float
+    displacement_mm: float
+    fault: str | None            # the latched fault's reason, None when not in FAULT
+    recording: str | None        # path of the file being recorded, None when not recording
+    loop: LoopStats
+    governor_active: bool
+
+
+class DaemonCore(Protocol):
+    """What the runtime offers the API server. Both methods are called from the server's worker
+    thread; they must be thread-safe with respect to the control loop and return promptly
+    (a command may wait for the next control period to apply it, i.e. up to ~40 ms)."""
+
+    def status(self) -> dict[str, Any]:
+        """A JSON-able snapshot (see PublishedState, plus whatever else is useful)."""
+        ...
+
+    def command(self, name: str, args: dict[str, Any]) -> dict[str, Any]:
+        """Run one of CORE_COMMANDS with validated args; return a JSON-able result.
+
+        Raise CommandError(WRONG_STATE, ...) when the command is not allowed now and
+        CommandError(BAD_VALUE, ...) when its values are rejected; nothing may change then.
+        """
+        ...
+
+
+__all__ = [
+    "ALL_COMMANDS",
+    "BAD_REQUEST",
+    "BAD_VALUE",
+    "BUSY",
+    "CORE_COMMANDS",
+    "INTERNAL",
+    "LINE_TOO_LONG",
+    "RATE_LIMITED",
+    "SERVER_COMMANDS",
+    "TOO_MANY_CLIENTS",
+    "UNKNOWN_COMMAND",
+    "WRONG_STATE",
+    "CommandError",
+    "DaemonCore",
+    "LoopStats",
+    "PublishedState",
+    "validate_args",
+]

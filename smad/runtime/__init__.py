@@ -1,0 +1,1 @@
+"""Clocks, acquisition thread, control loop, supervisor and recorder of the wall-clock daemon."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -26,27 +27,30 @@ SAG_FRACTION = 0.7
 class FaultSpec:
     name: str
     t_s: float
+    until_s: float = math.inf   # the fault heals at this time (inf: it stays)
 
     @classmethod
     def parse(cls, text: str) -> FaultSpec:
-        """'wire_break@30.5' -> FaultSpec('wire_break', 30.5)."""
+        """'wire_break@30.5' -> FaultSpec('wire_break', 30.5); 'wire_break@30..32' heals at 32 s."""
         name, sep, at = text.partition("@")
         name = name.strip()
         if name not in FAULT_NAMES:
             raise ValueError(f"unknown fault {name!r}; known: {', '.join(FAULT_NAMES)}")
         if not sep:
-            raise ValueError(f"fault {text!r}: expected NAME@T_S, e.g. wire_break@30")
+            raise ValueError(f"fault {text!r}: expected NAME@T_S or NAME@T_S..T_END, e.g. wire_break@30")
+        start, dots, end = at.partition("..")
         try:
-            t_s = float(at)
+            t_s = float(start)
+            until_s = float(end) if dots else math.inf
         except ValueError:
-            raise ValueError(f"fault {text!r}: time {at!r} is not a number of seconds") from None
-        if t_s < 0:
-            raise ValueError(f"fault {text!r}: time must be >= 0")
-        return cls(name, t_s)
+            raise ValueError(f"fault {text!r}: {at!r} is not a time in seconds (or T_S..T_END)") from None
+        if t_s < 0 or until_s <= t_s:
+            raise ValueError(f"fault {text!r}: need 0 <= T_S < T_END")
+        return cls(name, t_s, until_s)
 
 
 class ActiveFaults:
-    """Which injected faults are active at a given time (they never heal by themselves)."""
+    """Which injected faults are active at a given time."""
 
     def __init__(self, specs: Iterable[FaultSpec] = ()) -> None:
         self.specs = sorted(specs, key=lambda s: s.t_s)
@@ -54,5 +58,5 @@ class ActiveFaults:
 
     def update(self, t_s: float) -> frozenset[str]:
         if self.specs:
-            self.active = frozenset(s.name for s in self.specs if s.t_s <= t_s)
+            self.active = frozenset(s.name for s in self.specs if s.t_s <= t_s < s.until_s)
         return self.active

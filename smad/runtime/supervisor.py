@@ -86,6 +86,7 @@ class Supervisor:
         self._energy_sum_j = 0.0
         self.p_sustained_w = sup["sustained_power_max_w"]
         self.governor_active = False
+        self._last_rv = (math.nan, math.nan)
 
     def reset(self) -> None:
         self._window.clear()
@@ -106,6 +107,8 @@ class Supervisor:
         if health.missed_in_row >= self.max_missed:
             return Fault("deadline_miss", f"{health.missed_in_row} control deadlines missed in a row",
                          {"missed_in_row": float(health.missed_in_row)})
+        if record.samples_total == 0:
+            return None  # no samples yet: only the silence timer above can judge this period
         fault = self.signal_fault(record)
         if fault is not None:
             return fault
@@ -193,20 +196,27 @@ class Supervisor:
         return True
 
     def govern(self, duty: float, record: PeriodRecord) -> float:
-        """The I2t governor: the duty allowed so the windowed mean power stays <= the cap."""
+        """The I2t governor: the duty allowed for the next period so that the energy delivered over
+        the window, as measured (duty run x V_s^2/R_sma of each period), stays within the cap."""
         r, v = record.resistance_ohm, record.supply_v
-        if duty <= 0.0 or not (r > 0.0) or not (v > 0.0) or self.p_sustained_w <= 0.0:
-            self._push_energy(0.0)
+        measured = r > 0.0 and v > 0.0
+        self._push_energy(record.duty_applied * v * v / r * self.period_s if measured else 0.0)
+        if measured:
+            self._last_rv = (r, v)
+        else:  # a period without ON samples ran at duty 0: predict with the last measurement
+            r, v = self._last_rv
+        self.governor_active = False
+        if duty <= 0.0 or not (r > 0.0 and v > 0.0) or self.p_sustained_w <= 0.0:
             return max(duty, 0.0)
-        full_power_w = v * v / r
         budget_j = self.p_sustained_w * self.period_s * self._energy.maxlen
+        # the next period joins the window as its oldest period leaves it
         full = len(self._energy) == self._energy.maxlen
         used_j = self._energy_sum_j - (self._energy[0] if full else 0.0)
-        allowed_w = max(0.0, (budget_j - used_j) / self.period_s)
-        capped = min(duty, allowed_w / full_power_w)
-        self.governor_active = capped < duty
-        self._push_energy(capped * full_power_w * self.period_s)
-        return capped
+        allowed = max(0.0, budget_j - used_j) / (v * v / r * self.period_s)
+        if allowed < duty:
+            self.governor_active = True
+            return allowed
+        return duty
 
     def _push_energy(self, energy_j: float) -> None:
         if len(self._energy) == self._energy.maxlen:

@@ -153,7 +153,7 @@ def simulate_many(
                 health = LoopHealth(0, 0, False, "", (t0 + t_control_offset - s.last_sample_t_s) * 1e3)
             else:
                 record = processor.record(rows, i, k, t0, cutoff)
-                s.last_sample_t_s = t0 + t_control_offset
+                s.last_sample_t_s = t0 + period_s  # the rest of the period arrives after the step
             out = s.pipeline.step(record, s.due(t0 + t_control_offset), health)
             s.duty = out.duty
             s.cols[:, k] = (

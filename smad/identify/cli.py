@@ -1,0 +1,388 @@
+"""`smad identify ...`: record identification trials and fit the wire model (thesis 5.3, 5.4, A.2.2.1).
+
+    smad identify plan bridge --out DIR --sim           known resistors in place of the wire
+    smad identify bridge DIR                            -> processing.* into DIR/calibration.yaml
+    smad identify plan resistance --out DIR2 --sim --config DIR/calibration.yaml
+    smad identify convection DIR2 --calib C.yaml        h (six-point refinement + direct fit)
+    smad identify phase DIR2 --calib C.yaml             a, b, c
+    smad identify resistance DIR2 --calib C.yaml        R0M, R0A, slopes
+    smad identify apply C.yaml                          overlay + Ψ/f/g tables + model hash
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from smad.cli import config_from_args, group
+from smad.config import load_config
+from smad.identify import fits
+from smad.identify.bridge import METHODS
+from smad.identify.calibration import calibration_value, read_calibration, update_calibration
+from smad.identify.convection import TRIAL_SELECTIONS, ConvectionSettings
+from smad.identify.model import apply_model, model_hash
+from smad.identify.plans import (
+    THESIS_RESISTORS_OHM,
+    THESIS_STRESSES_MPA,
+    BridgePlan,
+    ResistancePlan,
+    duties_from_percent,
+    parse_floats,
+    run_bridge_plan_sim,
+    run_resistance_plan_sim,
+    thesis_duties,
+    write_plan_file,
+)
+from smad.identify.store import IdentifyDataError, now_utc
+from smad.identify.thermal import POWER_MODELS
+
+BENCH_NOTE = (
+    "Real bench: this writes DIR/plan.json (the schedule) but does not run it. Executing a plan on "
+    "the daemon needs an open-loop duty command (hold a duty for N seconds while recording), which "
+    "the daemon's API does not have yet; `--sim` runs the plan on the emulated board."
+)
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _emit(args: argparse.Namespace, result: dict[str, Any], summary: list[str], directory: Path, kind: str) -> None:
+    body = _jsonable(result)
+    (directory / f"identify-{kind}.json").write_text(json.dumps(body, indent=2) + "\n")
+    if args.json:
+        print(json.dumps(body, indent=2))
+    else:
+        print("\n".join(summary))
+
+
+def _calib_path(args: argparse.Namespace) -> Path:
+    return Path(args.calib) if args.calib else Path(args.directory) / "calibration.yaml"
+
+
+def _plot_path(args: argparse.Namespace, kind: str) -> Path:
+    return Path(args.plot) if args.plot else Path(args.directory) / f"identify-{kind}.png"
+
+
+# ------------------------------------------------------------------------------- plan
+
+
+def _plan_cmd(args: argparse.Namespace) -> int:
+    cfg = config_from_args(args)
+    out = Path(args.out)
+    plan: ResistancePlan | BridgePlan
+    if args.kind == "resistance":
+        duties = (thesis_duties() if args.duties == "thesis"
+                  else duties_from_percent(parse_floats(args.duties, "--duties")))
+        plan = ResistancePlan(
+            duties=duties, stresses_mpa=parse_floats(args.stresses, "--stresses"), on_s=args.on_s,
+            off_s=args.off_s, tamb_c=args.tamb, seed=args.seed,
+        )
+    else:
+        lo, hi = parse_floats(args.supply_v, "--supply-v")
+        plan = BridgePlan(
+            resistors_ohm=parse_floats(args.resistors, "--resistors"), duration_s=args.duration_s,
+            duty=args.duty / 100.0, supply_low_v=lo, supply_high_v=hi, seed=args.seed,
+        )
+    if not args.sim:
+        path = write_plan_file(out, args.kind, plan)
+        print(f"wrote {path}", file=sys.stderr)
+        print(BENCH_NOTE, file=sys.stderr)
+        return 0
+    progress = not args.no_progress
+    if isinstance(plan, ResistancePlan):
+        manifest = run_resistance_plan_sim(cfg, plan, out, workers=args.jobs, progress=progress)
+    else:
+        manifest = run_bridge_plan_sim(cfg, plan, out, progress=progress)
+    print(f"{len(manifest['trials'])} {args.kind} trials in {out} "
+          f"(calibration hash {manifest['calibration_hash']})")
+    return 0
+
+
+# ------------------------------------------------------------------------------- bridge
+
+
+def _bridge_cmd(args: argparse.Namespace) -> int:
+    from smad.identify.plots import plot_bridge
+
+    directory = Path(args.directory)
+    result = fits.bridge_fit(directory, args.method)
+    calib = _calib_path(args)
+    j = result.to_json()
+    note = (f"bridge ({now_utc()}, {directory}): method {result.method}; (A.4) a={result.a_ohm:.6f} ohm "
+            f"b={result.b:.8f}, max |residual| {j['a4']['max_abs_residual_mohm']:.3f} mOhm; (A.5) max |residual| "
+            f"{j['a5']['max_abs_residual_mohm']:.3f} mOhm")
+    update_calibration(calib, result.processing_overlay(), note)
+    png = plot_bridge(result, _plot_path(args, "bridge"))
+    out = {"calibration": str(calib), "plot": str(png), **j}
+    summary = [
+        f"bridge calibration from {len(result.resistors_ohm)} resistors -> {calib}",
+        *(f"  {r:5.2f} ohm  V_d/V_s = {k:.7f}  (intercept {1e6 * c:+.1f} uV)"
+          for r, k, c in zip(result.resistors_ohm, result.ratio, result.intercept_v, strict=True)),
+        f"  (A.4) a = {result.a_ohm:.6f} ohm, b = {result.b:.8f}  "
+        f"(R_om = {result.r_om_ohm:.3f} ohm at R_sm = {result.r_sm_ohm:g}); residuals mOhm "
+        + ", ".join(f"{1e3 * v:+.3f}" for v in result.residual_a4_ohm),
+        f"  (A.5) p = {result.polynomial[0]:.1f}, {result.polynomial[1]:.3f}, {result.polynomial[2]:.5f}; "
+        "residuals mOhm " + ", ".join(f"{1e3 * v:+.3f}" for v in result.residual_a5_ohm),
+        f"  processing.resistance_method = {result.method}; figure {png}",
+    ]
+    _emit(args, out, summary, directory, "bridge")
+    return 0
+
+
+# ------------------------------------------------------------------------------- model fits
+
+
+def _settings(args: argparse.Namespace) -> ConvectionSettings:
+    return ConvectionSettings(
+        h_low_w_m2c=args.h_low, h_high_w_m2c=args.h_high, tolerance_w_m2c=args.tolerance,
+        steady_s=args.steady_s, dynamic_s=args.dynamic_s, trials=args.trials,
+    )
+
+
+def _resolve_h(args: argparse.Namespace, cfg: dict, calib: dict) -> tuple[float, str]:
+    if args.h is not None:
+        return float(args.h), "--h"
+    value = calibration_value(calib, "controller.model.convection_h_w_m2c")
+    if value is not None:
+        return float(value), str(_calib_path(args))
+    result = fits.convection_fit(args.directory, cfg, _settings(args), args.power_model)
+    return result.h_six_point_w_m2c, "fitted now (as `smad identify convection`)"
+
+
+def _resolve_abc(args: argparse.Namespace, cfg: dict, calib: dict, h: float) -> tuple[tuple[float, float, float], str]:
+    values = [calibration_value(calib, f"controller.model.phase.{k}") for k in ("a_per_c", "b_c_per_mpa", "c_c")]
+    if all(v is not None for v in values):
+        return (float(values[0]), float(values[1]), float(values[2])), str(_calib_path(args))
+    ph = fits.phase_fit(args.directory, cfg, h, args.steady_s, args.power_model)
+    return (ph.a_per_c, ph.b_c_per_mpa, ph.c_c), "fitted now (as `smad identify phase`)"
+
+
+def _convection_cmd(args: argparse.Namespace) -> int:
+    from smad.identify.plots import plot_convection
+
+    cfg = config_from_args(args)
+    directory = Path(args.directory)
+    result = fits.convection_fit(directory, cfg, _settings(args), args.power_model)
+    calib = _calib_path(args)
+    per_set = ", ".join(f"{s.stress_mpa:g} MPa {s.six_point.h_w_m2c:.1f}" for s in result.sets)
+    note = (f"convection ({now_utc()}, {directory}): h = {result.h_six_point_w_m2c:.2f} W/m2C (six-point, "
+            f"{args.trials} trials, {args.power_model} power); per set {per_set}; direct fit "
+            f"{result.h_direct_w_m2c:.2f}")
+    update_calibration(calib, fits.merge(fits.convection_overlay(result), fits.recorded_processing(directory)), note)
+    png = plot_convection(result, _plot_path(args, "convection"))
+    out = {"calibration": str(calib), "plot": str(png), **result.to_json()}
+    summary = [f"convection coefficient h (5.3.1), {args.trials} trials, {args.power_model} power -> {calib}"]
+    summary += [
+        f"  set {s.set_index} {s.stress_mpa:6.1f} MPa: six-point {s.six_point.h_w_m2c:7.2f} "
+        f"({len(s.six_point.iterations)} iterations{', at bound' if s.six_point.at_bound else ''}), "
+        f"direct {s.direct.h_w_m2c:7.2f}, thesis all-trial {(s.six_point_all or s.six_point).h_w_m2c:7.2f} "
+        f"W/m2C  [{s.trials_used}/{s.trials} trials]"
+        for s in result.sets
+    ]
+    summary += [
+        f"  average: six-point {result.h_six_point_w_m2c:.2f}, direct {result.h_direct_w_m2c:.2f}, "
+        f"all-trial {result.h_six_point_all_w_m2c:.2f} W/m2C; figure {png}"
+    ]
+    _emit(args, out, summary, directory, "convection")
+    return 0
+
+
+def _phase_cmd(args: argparse.Namespace) -> int:
+    from smad.identify.plots import plot_phase
+
+    cfg = config_from_args(args)
+    directory = Path(args.directory)
+    calib = _calib_path(args)
+    calib_data, _ = read_calibration(calib)
+    h, h_source = _resolve_h(args, cfg, calib_data)
+    result = fits.phase_fit(directory, cfg, h, args.steady_s, args.power_model)
+    note = (f"phase ({now_utc()}, {directory}): a={result.a_per_c:.5f} b={result.b_c_per_mpa:.5f} "
+            f"c={result.c_c:.3f} at h={h:.2f} ({h_source})")
+    update_calibration(calib, fits.merge(fits.phase_overlay(result), fits.recorded_processing(directory)), note)
+    png = plot_phase(result, _plot_path(args, "phase"))
+    out = {"calibration": str(calib), "plot": str(png), "h_w_m2c": h, "h_source": h_source, **result.to_json()}
+    summary = [
+        f"phase fraction (5.3.2) from {len(result.normalised)} steady points, h = {h:.2f} ({h_source}) -> {calib}",
+        f"  a = {result.a_per_c:.5f} /C (+-{result.stderr[0]:.5f}), b = {result.b_c_per_mpa:.5f} C/MPa "
+        f"(+-{result.stderr[1]:.5f}), c = {result.c_c:.3f} C (+-{result.stderr[2]:.3f})",
+        f"  normalised residual RMS {result.residual_rms:.4f}; figure {png}",
+    ]
+    _emit(args, out, summary, directory, "phase")
+    return 0
+
+
+def _resistance_cmd(args: argparse.Namespace) -> int:
+    from smad.identify.plots import plot_resistance
+
+    cfg = config_from_args(args)
+    directory = Path(args.directory)
+    calib = _calib_path(args)
+    calib_data, _ = read_calibration(calib)
+    h, h_source = _resolve_h(args, cfg, calib_data)
+    abc, abc_source = _resolve_abc(args, cfg, calib_data, h)
+    result = fits.resistance_fit(directory, cfg, h, abc, args.steady_s, args.power_model)
+    p = result.params
+    note = (f"resistance ({now_utc()}, {directory}): R0M={p['r0m_ohm']:.5f} R0A={p['r0a_ohm']:.5f} ohm, "
+            f"slopes {p['drm_dt_ohm_c']:.6g} {p['dra_dt_ohm_c']:.6g} ohm/C {p['drm_dstress_ohm_mpa']:.6g} "
+            f"{p['dra_dstress_ohm_mpa']:.6g} ohm/MPa; h={h:.2f} ({h_source}), a,b,c ({abc_source})")
+    update_calibration(calib, fits.merge(fits.resistance_overlay(result), fits.recorded_processing(directory)), note)
+    png = plot_resistance(result, *abc, _plot_path(args, "resistance"))
+    out = {"calibration": str(calib), "plot": str(png), "h_w_m2c": h, "h_source": h_source,
+           "phase": dict(zip(("a_per_c", "b_c_per_mpa", "c_c"), abc, strict=True)), "phase_source": abc_source,
+           **result.to_json()}
+    e = result.stderr
+    summary = [
+        f"resistance model (5.4), h = {h:.2f} ({h_source}), a, b, c from {abc_source} -> {calib}",
+        f"  R0M = {p['r0m_ohm']:.5f} ohm (+-{1e3 * e['r0m_ohm']:.2f} mOhm) at T0M = {result.t0m_c:g} C, "
+        f"R0A = {p['r0a_ohm']:.5f} ohm (+-{1e3 * e['r0a_ohm']:.2f} mOhm) at T0A = {result.t0a_c:g} C",
+        f"  dRM/dT = {1e3 * p['drm_dt_ohm_c']:.4f} mOhm/C, dRA/dT = {1e3 * p['dra_dt_ohm_c']:.4f} mOhm/C, "
+        f"dRM/ds = {1e3 * p['drm_dstress_ohm_mpa']:.4f} mOhm/MPa, "
+        f"dRA/ds = {1e3 * p['dra_dstress_ohm_mpa']:.4f} mOhm/MPa",
+        f"  regions: xi within {result.xi_threshold:g} of 1/0, {int((result.region == 'M').sum())} M and "
+        f"{int((result.region == 'A').sum())} A points, residual RMS {result.rms_mohm('M'):.2f} / "
+        f"{result.rms_mohm('A'):.2f} mOhm; figure {png}",
+    ]
+    _emit(args, out, summary, directory, "resistance")
+    return 0
+
+
+# ------------------------------------------------------------------------------- apply
+
+
+def _apply_cmd(args: argparse.Namespace) -> int:
+    calib = Path(args.calibration)
+    if not calib.exists():
+        print(f"smad identify apply: {calib}: no such file", file=sys.stderr)
+        return 2
+    cfg = load_config([*args.config, calib], args.sets)
+    out = Path(args.out) if args.out else calib.with_name(calib.stem + ".model.yaml")
+    _, header = read_calibration(calib)
+    info = apply_model(cfg, out, "\n".join([f"from {calib} ({now_utc()})", *header]))
+    if info["model_hash"] != model_hash(load_config([*args.config, out], args.sets)):
+        # the overlay must carry the whole model: reading it back has to give the same hash
+        raise RuntimeError(f"{out}: the written overlay does not reproduce model {info['model_hash']}")
+    if args.json:
+        print(json.dumps(_jsonable(info), indent=2))
+    else:
+        print(f"model {info['model_hash']} -> {out} (tables {info['tables']}, Ψ {info['psi_shape'][0]}x"
+              f"{info['psi_shape'][1]})")
+        print(f"  f(σ) ≈ {info['f_slope_c_per_mpa']:.4f} C/MPa · σ + {info['f_intercept_c']:.2f} C; T_peak "
+              + ", ".join(f"{k} MPa {v:.1f} C" for k, v in info["t_peak_c_at"].items()))
+        print(f"  the daemon records this hash as calibration_hash; start it with --config {out}")
+    return 0
+
+
+def _guard(func: Any) -> Any:
+    def run(args: argparse.Namespace) -> int:
+        try:
+            return int(func(args) or 0)
+        except (IdentifyDataError, ValueError) as exc:
+            if type(exc).__name__ == "ConfigError":
+                raise
+            print(f"smad identify: {exc}", file=sys.stderr)
+            return 2
+    return run
+
+
+def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
+    ident = group(sub, "identify", "system identification: plans, fits, apply (thesis 5.3, 5.4, A.2.2.1)")
+
+    p = ident.add_parser(
+        "plan", parents=[common], help="run (--sim) or write the identification trials",
+        description="Record the identification trials of thesis 5.3 (resistance) or A.2.2.1 (bridge) into "
+        "DIR: one .npz per trial with the 25 Hz records (resistance) or the ON samples (bridge), and "
+        "manifest.json. " + BENCH_NOTE,
+    )
+    p.add_argument("kind", choices=("resistance", "bridge"))
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--sim", action="store_true", help="run the plan on the emulated board (plant + chain)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--jobs", type=int, default=2, help="processes for the simulated resistance plan (default 2)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    g = p.add_argument_group("resistance plan (5.3)")
+    g.add_argument("--stresses", default=",".join(f"{s:g}" for s in THESIS_STRESSES_MPA),
+                   help="stress sets in MPa (Table 5.4; default %(default)s)")
+    g.add_argument("--duties", default="thesis",
+                   help="dc_high in %% as a comma list, or 'thesis' (1.5..17.5 by 1, 18..35 by 0.5)")
+    g.add_argument("--on-s", type=float, default=60.0, help="phase A, heating (default 60 s)")
+    g.add_argument("--off-s", type=float, default=90.0, help="phase B, cooling (default 90 s)")
+    g.add_argument("--tamb", type=float, default=-30.0, help="chamber temperature (default -30 C)")
+    g = p.add_argument_group("bridge plan (A.2.2.1)")
+    g.add_argument("--resistors", default=",".join(f"{r:g}" for r in THESIS_RESISTORS_OHM),
+                   help="known resistors in ohm (default %(default)s)")
+    g.add_argument("--duration-s", type=float, default=10.0, help="per resistor (default 10 s)")
+    g.add_argument("--duty", type=float, default=50.0, help="PWM duty in %% (default 50)")
+    g.add_argument("--supply-v", default="8,10.5", help="supply range turned through (default 8,10.5 V)")
+    p.set_defaults(func=_guard(_plan_cmd))
+
+    def fit_parser(name: str, help_text: str, description: str) -> argparse.ArgumentParser:
+        q = ident.add_parser(name, parents=[common], help=help_text, description=description)
+        q.add_argument("directory", metavar="DIR", help="data directory written by `smad identify plan`")
+        q.add_argument("--calib", metavar="FILE",
+                       help="calibration overlay to merge into (default DIR/calibration.yaml)")
+        q.add_argument("--plot", metavar="PNG", help=f"figure path (default DIR/identify-{name}.png)")
+        q.add_argument("--json", action="store_true", help="print the result as JSON (it is also saved in DIR)")
+        return q
+
+    q = fit_parser("bridge", "V_d/V_s -> R_s calibration from known resistors (A.2.2.1)",
+                   "Fit V_d/V_s per resistor, then (A.4) (errata form) and (A.5); write processing.* keys.")
+    q.add_argument("--method", choices=METHODS, default="auto",
+                   help="processing.resistance_method to write: the better fit (auto), "
+                   "bridge = (A.4), polynomial = (A.5)")
+    q.set_defaults(func=_guard(_bridge_cmd))
+
+    def model_args(q: argparse.ArgumentParser) -> None:
+        q.add_argument("--power-model", choices=POWER_MODELS, default="sense-corrected",
+                       help="wire power from V_s: V_s² R/(R_o+R)² (sense-corrected) or V_s²/R (5.10, thesis)")
+        q.add_argument("--steady-s", type=float, default=10.0, help="steady-state regime: end of phase A (10 s)")
+        q.add_argument("--dynamic-s", type=float, default=10.0, help="dynamic regime: start of phase A (10 s)")
+        q.add_argument("--h-low", type=float, default=70.0, help="initial lower bound of h (70, [8])")
+        q.add_argument("--h-high", type=float, default=150.0, help="initial upper bound of h (150, [26])")
+        q.add_argument("--tolerance", type=float, default=1.0, help="stop when the bounds differ by less (1)")
+        q.add_argument("--trials", choices=TRIAL_SELECTIONS, default="rising",
+                       help="trials in e_total: below the R_ss peak (rising, default) or all (the thesis)")
+
+    q = fit_parser("convection", "convection coefficient h: six-point refinement and direct fit (5.3.1)",
+                   "Identify h per stress set and averaged; write controller.model.convection_h_w_m2c.")
+    model_args(q)
+    q.set_defaults(func=_guard(_convection_cmd))
+
+    q = fit_parser("phase", "phase-fraction a, b, c from steady displacement (5.3.2)",
+                   "Fit (5.12) (corrected sign) to the normalised steady-state displacement of all sets. "
+                   "h comes from --h, else the calibration file, else a convection fit run now.")
+    model_args(q)
+    q.add_argument("--h", type=float, help="use this h (W/m²C) instead of the calibration's")
+    q.set_defaults(func=_guard(_phase_cmd))
+
+    q = fit_parser("resistance", "R0M, R0A and the four slopes from the M and A regions (5.4)",
+                   "Fit (5.6)-(5.8) in the pure martensite and austenite regions chosen from the phase "
+                   "fraction. h and a, b, c come from the calibration file or are fitted now.")
+    model_args(q)
+    q.add_argument("--h", type=float, help="use this h (W/m²C) instead of the calibration's")
+    q.set_defaults(func=_guard(_resistance_cmd))
+
+    q = ident.add_parser(
+        "apply", parents=[common], help="calibration -> controller model overlay + Ψ/f/g tables + hash",
+        description="Write the controller model (controller.model.* and the processing calibration) as a "
+        "config overlay for --config, regenerate Ψ, f(σ), g(σ) from it into FILE.tables.npz and print "
+        "the model hash the daemon records with every recording.",
+    )
+    q.add_argument("calibration", metavar="CALIB.yaml")
+    q.add_argument("--out", metavar="FILE", help="overlay path (default CALIB.model.yaml)")
+    q.add_argument("--json", action="store_true")
+    q.set_defaults(func=_guard(_apply_cmd))

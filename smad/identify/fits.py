@@ -1,0 +1,137 @@
+"""The fits end to end, from a data directory to calibration overlays (used by the CLI and tests).
+
+Order on a bench: bridge (calibrates R_sma) -> resistance plan recorded with that calibration ->
+convection (h) -> phase (a, b, c, needs h) -> resistance (R0M, R0A, slopes, needs h and a, b, c).
+The model fits also carry the processing calibration that was in force while the trials were
+recorded: an R-T model only means something together with the R_sma it was identified from.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from smad.identify.bridge import BridgeResult, fit_bridge
+from smad.identify.convection import ConvectionResult, ConvectionSettings, fit_convection
+from smad.identify.model import PROCESSING_CALIBRATION_KEYS
+from smad.identify.phase import PhaseResult, fit_phase
+from smad.identify.resistance_fit import ResistanceResult, fit_resistance
+from smad.identify.steady import SteadyPoints, steady_points
+from smad.identify.store import (
+    DataSet,
+    ResistanceTrial,
+    bridge_trials,
+    group_sets,
+    open_dataset,
+    resistance_trials,
+)
+from smad.identify.thermal import PhaseAStack, ThermalModel
+from smad.plant.material import WireModel
+
+
+def thermal_model(data: DataSet, cfg: Mapping[str, Any], power_model: str = "sense-corrected") -> ThermalModel:
+    return ThermalModel.from_config(cfg["controller"]["model"], data.rates, data.processing, power_model)
+
+
+def steady_all(
+    trials: Sequence[ResistanceTrial], thermal: ThermalModel, h_w_m2c: float, steady_s: float
+) -> SteadyPoints:
+    """Steady-state points of every trial of every set at this h."""
+    n = max(1, round(steady_s / thermal.period_s))
+    parts = []
+    for set_trials in group_sets(trials):
+        stack = PhaseAStack.of(set_trials)
+        parts.append(steady_points(stack, stack.temperature(thermal, h_w_m2c), n))
+    return SteadyPoints.concat(parts)
+
+
+def bridge_fit(directory: str | Path, method: str = "auto") -> BridgeResult:
+    data = open_dataset(directory, "bridge")
+    return fit_bridge(bridge_trials(data), data.processing, method)
+
+
+def convection_fit(
+    directory: str | Path, cfg: Mapping[str, Any], settings: ConvectionSettings | None = None,
+    power_model: str = "sense-corrected",
+) -> ConvectionResult:
+    data = open_dataset(directory, "resistance")
+    return fit_convection(resistance_trials(data), thermal_model(data, cfg, power_model),
+                          settings or ConvectionSettings(), power_model)
+
+
+def phase_fit(
+    directory: str | Path, cfg: Mapping[str, Any], h_w_m2c: float, steady_s: float = 10.0,
+    power_model: str = "sense-corrected",
+) -> PhaseResult:
+    data = open_dataset(directory, "resistance")
+    trials = resistance_trials(data)
+    return fit_phase(steady_all(trials, thermal_model(data, cfg, power_model), h_w_m2c, steady_s))
+
+
+def resistance_fit(
+    directory: str | Path, cfg: Mapping[str, Any], h_w_m2c: float, abc: tuple[float, float, float],
+    steady_s: float = 10.0, power_model: str = "sense-corrected",
+) -> ResistanceResult:
+    data = open_dataset(directory, "resistance")
+    trials = resistance_trials(data)
+    model_cfg = cfg["controller"]["model"]
+    res = model_cfg["resistance"]
+    pts = steady_all(trials, thermal_model(data, cfg, power_model), h_w_m2c, steady_s)
+    return fit_resistance(
+        pts, *abc, t0m_c=float(res["t0m_c"]), t0a_c=float(res["t0a_c"]),
+        resistance_scale=WireModel.from_config(model_cfg).resistance_scale,
+    )
+
+
+# ------------------------------------------------------------------------------- overlays
+
+
+def recorded_processing(directory: str | Path) -> dict[str, Any]:
+    """processing.* calibration keys in force while a data set was recorded."""
+    proc = open_dataset(directory).processing
+    return {"processing": {k: proc[k] for k in PROCESSING_CALIBRATION_KEYS}}
+
+
+def convection_overlay(result: ConvectionResult) -> dict[str, Any]:
+    return {"controller": {"model": {"convection_h_w_m2c": round(result.h_six_point_w_m2c, 4)}}}
+
+
+def phase_overlay(result: PhaseResult) -> dict[str, Any]:
+    return {"controller": {"model": {"phase": {
+        "a_per_c": float(result.a_per_c), "b_c_per_mpa": float(result.b_c_per_mpa), "c_c": float(result.c_c),
+    }}}}
+
+
+def resistance_overlay(result: ResistanceResult) -> dict[str, Any]:
+    return {"controller": {"model": {"resistance": {k: float(v) for k, v in result.params.items()}}}}
+
+
+def merge(*overlays: Mapping[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for ov in overlays:
+        _merge_into(out, ov)
+    return out
+
+
+def _merge_into(base: dict[str, Any], new: Mapping[str, Any]) -> None:
+    for k, v in new.items():
+        if isinstance(v, Mapping):
+            _merge_into(base.setdefault(k, {}), v)
+        else:
+            base[k] = v
+
+
+__all__ = [
+    "bridge_fit",
+    "convection_fit",
+    "convection_overlay",
+    "merge",
+    "phase_fit",
+    "phase_overlay",
+    "recorded_processing",
+    "resistance_fit",
+    "resistance_overlay",
+    "steady_all",
+    "thermal_model",
+]

@@ -1,0 +1,100 @@
+"""`smad identify ...` through the command line: plan files, fits with --json, figures, apply."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+import pytest
+
+from smad import cli
+from smad.config import ConfigError, load_config
+from smad.identify import cli as identify_cli
+from smad.identify.model import model_hash, tables_path
+
+
+def main(argv: Sequence[str]) -> int:
+    """`smad` with only the identify registrar: these tests do not depend on other areas' CLIs."""
+    parser = argparse.ArgumentParser(prog="smad")
+    sub = parser.add_subparsers(dest="command", required=True)
+    cli._GROUPS.clear()
+    identify_cli.register(sub, cli.common_parser())
+    args = parser.parse_args(list(argv))
+    try:
+        return int(args.func(args) or 0)
+    except ConfigError:
+        return 2
+
+QUIET = ["--set", "plant.convection_noise.relative_std=0.005"]
+
+
+def _json(capsys: pytest.CaptureFixture[str]) -> dict:
+    return json.loads(capsys.readouterr().out)
+
+
+def test_plan_without_sim_writes_the_bench_schedule(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["identify", "plan", "resistance", "--out", str(tmp_path), "--stresses", "89,178"]) == 0
+    err = capsys.readouterr().err
+    assert "daemon" in err and "--sim" in err
+    plan = json.loads((tmp_path / "plan.json").read_text())
+    assert [s["stress_mpa"] for s in plan["sets"]] == [89.0, 178.0]
+    assert len(plan["sets"][0]["steps"]) == 2 * 52
+    assert not (tmp_path / "manifest.json").exists()
+
+
+def test_bridge_plan_fit_and_apply(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    d = tmp_path / "bridge"
+    assert main(["identify", "plan", "bridge", "--out", str(d), "--sim", "--no-progress",
+                 "--set", "chain.bridge.r_om_ohm=228"]) == 0
+    capsys.readouterr()
+    assert main(["identify", "bridge", str(d), "--json"]) == 0
+    out = _json(capsys)
+    assert out["method"] == "bridge"
+    assert out["a4"]["max_abs_residual_mohm"] < 0.5
+    assert out["a4"]["r_om_ohm"] == pytest.approx(228.0, rel=1e-3)
+    assert len(out["a5"]["residual_mohm"]) == 5
+    assert Path(out["plot"]).stat().st_size > 10_000
+    assert (d / "identify-bridge.json").exists()
+    cfg = load_config([d / "calibration.yaml"])
+    assert cfg["processing"]["bridge"]["r_om_ohm"] == pytest.approx(228.0, rel=1e-3)
+    assert main(["identify", "apply", str(d / "calibration.yaml"), "--out", str(tmp_path / "m.yaml"), "--json"]) == 0
+    info = _json(capsys)
+    assert info["model_hash"] == model_hash(load_config([tmp_path / "m.yaml"]))
+    assert tables_path(tmp_path / "m.yaml").exists()
+
+
+def test_resistance_fits_through_the_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    d = tmp_path / "res"
+    duties = ",".join(f"{1.5 + 3.05 * i:.2f}" for i in range(12))
+    assert main(["identify", "plan", "resistance", "--out", str(d), "--sim", "--no-progress", "--jobs", "1",
+                 "--stresses", "89,178", "--duties", duties, "--on-s", "12", "--off-s", "4", *QUIET]) == 0
+    capsys.readouterr()
+    window = ["--steady-s", "4", "--dynamic-s", "6"]
+    assert main(["identify", "convection", str(d), "--json", "--tolerance", "0.5", *window]) == 0
+    conv = _json(capsys)
+    assert 115.0 < conv["h_w_m2c"] < 147.0 and len(conv["sets"]) == 2
+    assert conv["h_six_point_all_trials_w_m2c"] > 0 and conv["sets"][0]["six_point_iterations"]
+    assert main(["identify", "phase", str(d), "--json", *window]) == 0
+    phase = _json(capsys)
+    assert phase["h_source"].endswith("calibration.yaml")          # the h the convection fit wrote
+    assert 90.0 < phase["c_c"] < 115.0
+    assert main(["identify", "resistance", str(d), *window]) == 0
+    text = capsys.readouterr().out
+    assert "R0M" in text and "regions" in text
+    for kind in ("convection", "phase", "resistance"):
+        assert (d / f"identify-{kind}.png").stat().st_size > 10_000
+    assert main(["identify", "apply", str(d / "calibration.yaml")]) == 0
+    assert "model" in capsys.readouterr().out
+    model = load_config([d / "calibration.model.yaml"])["controller"]["model"]
+    assert model["convection_h_w_m2c"] == pytest.approx(conv["h_w_m2c"], abs=1e-3)
+    assert model["phase"]["c_c"] == pytest.approx(phase["c_c"])
+
+
+def test_a_fit_on_the_wrong_kind_of_data_is_an_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    d = tmp_path / "bridge"
+    assert main(["identify", "plan", "bridge", "--out", str(d), "--sim", "--no-progress"]) == 0
+    assert main(["identify", "convection", str(d)]) == 2
+    assert "bridge" in capsys.readouterr().err
+    assert main(["identify", "phase", str(tmp_path / "nothing")]) == 2

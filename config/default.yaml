@@ -31,8 +31,8 @@ plant:
     drm_dstress_ohm_mpa: 0.000821
     dra_dstress_ohm_mpa: 0.000390
   strain:                      # strain relative to the fully actuated wire at the same stress
-    martensite_strain_pct: 3.447          # transformation strain at 0 MPa, calibrated to 7.5.2.1
-    martensite_strain_pct_per_mpa: 0.00182
+    martensite_strain_pct: 3.643          # at 0 MPa: calibrated so a wire at its resistance peak
+    martensite_strain_pct_per_mpa: 0.00142  #   shows the primed strain of 7.5.2.1 (3.45/3.62/3.75 %)
     austenite_modulus_gpa: 42.2           # gives the 0.417 % of Fig. 7.30 between 101 and 277 MPa
   load:
     cage_mass_kg: 0.06985      # 0.154 lb (7.3)
@@ -177,10 +177,48 @@ board:
     seed: 0                    # plant/chain noise seed of the in-process board
     batch_ms: 2.0              # samples are delivered in batches of at most this long (wall clock)
     chamber_phase: 0.0
+  # serial and CAN backends (firmware_proto/PROTOCOL.md; smad/board/remote.py)
+  clock_sync_ms: 200.0         # open(): stream this long to learn the board clock's offset to the host's
+  request_timeout_ms: 100.0    # CONFIGURE / REARM / FAILSAFE_REQ: resend after this long without an ACK
+  request_retries: 4           # ... this many times, then give up (and report it)
+  serial:
+    port: /dev/ttyACM0         # the board's UART / USB-CDC device (`smad mockboard` prints a pty)
+    baudrate: 2000000          # UART only; USB-CDC and ptys ignore it (29 % load at 5 kHz, PROTOCOL.md 3.5)
+    batch_samples: 0           # samples per SAMPLE_BATCH frame; 0 = auto: the largest (<= 5 ms) that still
+                               # delivers the control window when the loop wakes (25 at 5 kHz, 6 ms lead)
+    exclusive: true            # lock the port so a second daemon cannot share it
+    link_latency_us: 0.0       # fixed one-way latency subtracted when estimating the board's epoch
+                               # (a 2 Mbaud UART: ~1460 per 25-sample frame; a pty or USB-CDC: 0)
+  can:
+    interface: socketcan       # python-can interface: socketcan | slcan | pcan | kvaser | udp_multicast ...
+    channel: can0              # its channel (udp_multicast: the IPv4 group, e.g. 239.74.163.2)
+    bitrate: 1000000           # 1 Mbit/s (PROTOCOL.md 5.1); socketcan takes it from `ip link` instead
+    udp_port: 43113            # udp_multicast only: UDP port of the group
+    udp_interface_ip: 127.0.0.1   # udp_multicast only: join and send on this interface ("" = OS default)
+    receive_buffer_bytes: 4194304 # udp_multicast only: SO_RCVBUF (absorbs host stalls; capped by rmem_max)
+    link_latency_us: -1.0      # as serial; -1 = the worst-case bus time of a 14-frame block at bitrate
+                               # (1890 at 1 Mbit/s: the estimate then errs early, the safe side)
+
+# ---------------------------------------------------------------- the mock board process (smad mockboard)
+mockboard:
+  seed: 0                      # plant/chain noise seed (the mock board's board.virtual.seed)
+  max_sample_rate_hz: 50000    # advertised in HELLO
+  clock_offset_us: 0           # board clock at start-up (set near 4294967295 to exercise the 32-bit wrap)
+  serial_tx_buffer_bytes: 16384  # the board's UART TX FIFO: a batch that does not fit is dropped whole
+  can_tx_queue_ms: 10.0        # CAN TX FIFO, as bus time: a block that would wait longer is dropped whole
+  can_model_bitrate: true      # limit the stream to board.can.bitrate (worst-case frame length, 5.4)
+  link:                        # transport faults (smad mockboard --drop-pct ... override these)
+    drop_pct: 0.0              # frames lost, each direction
+    corrupt_pct: 0.0           # frames corrupted (serial: a byte flipped; CAN: error frame + retransmission)
+    delay_ms: 0.0              # added latency, each direction
+    cut_at_s: -1.0             # plant time at which the link goes silent (< 0: never)
+    cut_for_s: -1.0            # ... for this long (< 0: for good)
 
 # ---------------------------------------------------------------- the real-time runtime (smad run)
 runtime:
   rt_priority: 0               # SCHED_FIFO priority of the control thread; 0 = normal scheduling
+  nice: -10                    # the daemon's other threads: a GIL holder must not be preempted by other
+                               # processes while the control thread waits for it (needs CAP_SYS_NICE)
   lock_memory: false           # mlockall(MCL_CURRENT | MCL_FUTURE)
   cpu_affinity: []             # CPUs for the process; empty = any
   gc_freeze: true              # gc.freeze() after start-up, so collections skip the long-lived heap
@@ -201,7 +239,8 @@ supervisor:
   tamb_max_c: 70.0
   wire_temp_max_c: 320.0       # estimated wire temperature limit
   max_lost_samples_per_period: 20
-  unintended_fall_ohm: 0.03    # MAINTAIN: R falls this much over the window while T_ref and T~ are steady
+  unintended_fall_ohm: 0.08    # MAINTAIN: R falls this much over the window while T_ref and T~ are steady
+                               # (~0.07 of xi; convection noise alone moves R ~30 mOhm at -30 C)
   unintended_window_s: 1.0
   unintended_tref_steady_c: 1.0
   unintended_settle_s: 2.0     # not in the first seconds of MAINTAIN: the preheat overshoot settles there

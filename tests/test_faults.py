@@ -97,7 +97,7 @@ def _feed(sup, records, t_ref, t_est):
 
 def test_unintended_actuation_rule_uses_measured_signals_only(cfg):
     n = 150  # 6 s of MAINTAIN
-    creeping = 5.80 - np.clip(np.arange(n) - 100, 0, None) * 1.5e-3  # -37 mOhm/s after 4 s
+    creeping = 5.80 - np.clip(np.arange(n) - 100, 0, None) * 4e-3  # -100 mOhm/s after 4 s
     steady = np.full(n, 100.0)
     faults = _feed(Supervisor(cfg), _records(creeping), steady, steady)
     assert faults and faults[0].name == "unintended_actuation"
@@ -106,7 +106,7 @@ def test_unintended_actuation_rule_uses_measured_signals_only(cfg):
     falling = 100.0 - np.clip(np.arange(n) - 100, 0, None) * 0.2
     assert not _feed(Supervisor(cfg), _records(creeping), falling, falling)
     # nor is the preheat overshoot settling in the first seconds of MAINTAIN
-    settling = 5.85 - np.clip(np.arange(n), 0, 30) * 1.5e-3
+    settling = 5.95 - np.clip(np.arange(n), 0, 30) * 3.5e-3  # -105 mOhm in the first 1.2 s
     assert not _feed(Supervisor(cfg), _records(settling), steady, steady)
     # and steady R at steady temperatures raises nothing
     assert not _feed(Supervisor(cfg), _records(np.full(n, 5.8)), steady, steady)

@@ -105,11 +105,12 @@ def test_hysteresis_wire_does_not_re_elongate_on_small_cooling(cfg):
 def test_strain_calibrated_to_primed_strain_and_actuated_offset(cfg):
     w = WireModel.from_config(cfg["plant"])
     plant = WirePlant(cfg["plant"], 20.0, 101.0)
-    # primed = T_peak - T_buffer; the thesis measured 3.45 / 3.62 / 3.75 % (7.5.2.1)
+    # a wire held at its resistance peak (after the preheat reached it, hysteresis keeps xi there)
+    # shows the primed strain the thesis measured: 3.45 / 3.62 / 3.75 % (7.5.2.1)
     for stress, target in [(101.0, 3.45), (189.0, 3.62), (277.0, 3.75)]:
-        t_primed = w.peak(stress)[0] - 5.0
-        strain = plant.strain_pct(float(w.martensite_fraction(t_primed, stress)), stress)
-        assert strain == pytest.approx(target, abs=0.06)
+        t_peak = w.peak(stress)[0]
+        strain = plant.strain_pct(float(w.martensite_fraction(t_peak, stress)), stress)
+        assert strain == pytest.approx(target, abs=0.03)
     # fully actuated length differs by 0.417 % between 277 and 101 MPa (Fig. 7.30)
     l_hi, l_lo = plant.length_m(0.0, 277.0), plant.length_m(0.0, 101.0)
     assert (l_hi - l_lo) / 0.283 * 100 == pytest.approx(0.417, abs=0.005)

@@ -19,6 +19,7 @@ import numpy as np
 
 from smad.board.base import BoardError, BoardInfo, BoardStatus
 from smad.board.samples import SAMPLE_DTYPE
+from smad.runtime.realtime import apply_thread_priority
 from smad.sim.board import EmulatedBoard
 from smad.sim.scenario import Scenario
 
@@ -149,6 +150,11 @@ class VirtualBoard:
             return 0.0
 
     def _run(self) -> None:
+        # The board stands for hardware with its own clock: give it the control thread's
+        # real-time priority (+1) when the runtime has one, so its samples are never late.
+        prio = self._cfg["runtime"]["rt_priority"]
+        if prio > 0:
+            apply_thread_priority({"rt_priority": min(99, prio + 1)})
         emu = self._emu
         assert emu is not None
         n = self.info.samples_per_period

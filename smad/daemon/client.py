@@ -96,7 +96,7 @@ class Client:
             sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC)
             sock.settimeout(self.timeout_s)
             try:
-                sock.connect(str(path))
+                self._connect_retrying(sock, path)
             except FileNotFoundError:
                 reasons.append(f"{path} does not exist")
             except ConnectionRefusedError:
@@ -111,6 +111,19 @@ class Client:
                 return self
             sock.close()
         raise DaemonNotRunning("no smad daemon is running: " + "; ".join(reasons) + f". {START_HINT}")
+
+    def _connect_retrying(self, sock: socket.socket, path: Path) -> None:
+        # A Unix socket whose listen backlog is full (a flood of other clients) answers EAGAIN:
+        # that daemon is alive and busy, so keep trying until the timeout rather than give up.
+        deadline = time.monotonic() + self.timeout_s
+        while True:
+            try:
+                sock.connect(str(path))
+                return
+            except BlockingIOError:
+                if time.monotonic() >= deadline:
+                    raise
+                time.sleep(0.01)
 
     def close(self) -> None:
         if self._sock is not None:

@@ -16,6 +16,7 @@ import numpy as np
 
 from smad.board.base import Board
 from smad.board.samples import SAMPLE_DTYPE
+from smad.runtime.realtime import apply_thread_priority
 
 
 @dataclass
@@ -59,6 +60,7 @@ class Acquisition:
         self.board = board
         self.ring = ring
         self.on_batch = on_batch
+        self.rt_priority = 0   # set by the runtime: the control thread's priority
         self.stats = AcquisitionStats()
         self._expected_seq = 0
         self._cond = threading.Condition()
@@ -101,6 +103,8 @@ class Acquisition:
         st.last_arrival_ns = time.monotonic_ns()
 
     def _run(self) -> None:
+        if self.rt_priority > 0:
+            apply_thread_priority({"rt_priority": self.rt_priority})
         while not self._stop.is_set():
             try:
                 batch = self.board.read(0.05)

@@ -57,9 +57,12 @@ def run_daemon(args: argparse.Namespace) -> int:
     from smad.daemon.notify import Notifier
     from smad.daemon.server import ServerError, server_from_config
     from smad.logging import configure_logging, get_logger, shutdown_logging
+    from smad.runtime.realtime import apply_process_settings
     from smad.runtime.service import Runtime
 
     cfg = config_from_args(args)
+    # before the logging, server and runtime threads exist, so they all inherit it
+    process_settings = apply_process_settings(cfg["runtime"])
     daemon_cfg = cfg["daemon"]
     fmt = daemon_cfg["log_format"]
     configure_logging(daemon_cfg["log_level"], None if fmt == "auto" else fmt == "json")
@@ -80,6 +83,7 @@ def run_daemon(args: argparse.Namespace) -> int:
         cfg, board, controller, log=log, notifier=Notifier(),
         recorder_factory=_make_recorder_factory(cfg, names),
     )
+    runtime.process_settings = process_settings
     server = server_from_config(runtime, cfg)
     try:
         server.start()

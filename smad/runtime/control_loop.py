@@ -27,6 +27,7 @@ from smad.runtime.supervisor import LoopHealth
 from smad.sim.loop import control_cutoff_samples
 
 _STATS_CAPACITY = 1 << 17  # lateness history: ~87 min at 25 Hz
+_FIRST_SAMPLE_GRACE_NS = 500_000_000
 
 
 @dataclass
@@ -183,7 +184,10 @@ class ControlLoop:
                 except queue.Empty:
                     break
             board_status = self.board.status()
-            since_ns = woke - (self.acq.stats.last_arrival_ns or self.epoch_ns)
+            if self.acq.stats.last_arrival_ns:
+                since_ns = woke - self.acq.stats.last_arrival_ns
+            else:  # start-up: the first batch gets half a second before silence counts
+                since_ns = max(0, woke - self.epoch_ns - _FIRST_SAMPLE_GRACE_NS)
             lost_total = self.acq.stats.lost
             health = LoopHealth(
                 lost_samples=lost_total - self._lost_seen,

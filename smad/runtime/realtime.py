@@ -22,6 +22,13 @@ _MCL_CURRENT, _MCL_FUTURE = 1, 2
 def apply_process_settings(runtime: Mapping[str, Any]) -> dict[str, str]:
     """Affinity, mlockall and GC thresholds. Returns {setting: 'ok' | why it was skipped}."""
     result: dict[str, str] = {}
+    if runtime["nice"] != 0:
+        # before any thread starts: threads inherit the creator's nice value
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, runtime["nice"])
+            result["nice"] = "ok"
+        except OSError as exc:
+            result["nice"] = f"skipped: nice {runtime['nice']}: {exc.strerror} (needs CAP_SYS_NICE)"
     cpus = runtime["cpu_affinity"]
     if cpus:
         try:

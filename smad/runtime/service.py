@@ -56,6 +56,7 @@ class Runtime:
         rates = cfg["rates"]
         ring = SampleRing(round(cfg["runtime"]["ring_seconds"] * rates["sample_hz"]))
         self.acq = Acquisition(board, ring, on_batch=self._on_batch)
+        self.acq.rt_priority = cfg["runtime"]["rt_priority"]
         self.loop = ControlLoop(cfg, board, self.acq, self.pipeline, on_period=self._on_period)
         self._state: dict[str, Any] = {"state": "STARTING", "controller": controller.name}
         self._state_lock = threading.Lock()
@@ -69,7 +70,8 @@ class Runtime:
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
-        self.process_settings = apply_process_settings(self.cfg["runtime"])
+        if not self.process_settings:  # `smad run` applies them before any thread exists
+            self.process_settings = apply_process_settings(self.cfg["runtime"])
         self.board_info = self.board.open()
         epoch_ns = self.board.start()
         self.acq.start()

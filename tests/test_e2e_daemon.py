@@ -89,6 +89,9 @@ def test_arm_prime_actuate_record_and_sim_agreement(tmp_path):
             proc.kill()
 
     rec = read_recording(path)
+    from smad.identify.model import model_hash
+
+    assert rec.attrs["calibration_hash"] == model_hash(load_config(sets=SETTINGS))
     periods = rec.periods
     transitions = [e["data"] for e in rec.events if e["kind"] == "transition"]
     k_arm = next(t["period_index"] for t in transitions if t["to"] == "PREHEAT")

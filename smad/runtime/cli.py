@@ -39,12 +39,15 @@ def _parse_faults(items: list[str]) -> list[FaultSpec]:
 
 
 def _make_recorder_factory(cfg: dict[str, Any], observable_names: tuple[str, ...]):
+    from smad.identify.model import model_hash
     from smad.runtime.recorder import Recorder, recording_dir, recording_path
 
     directory = recording_dir(cfg["recording"]["directory"])
+    # which wire model (and bridge calibration) drove this session: `smad identify apply` prints it
+    calibration = model_hash(cfg)
 
     def factory(label: str | None) -> Any:
-        rec = Recorder.from_config(cfg, recording_path(directory, label), observable_names)
+        rec = Recorder.from_config(cfg, recording_path(directory, label), observable_names, calibration)
         return rec.start()
 
     return factory

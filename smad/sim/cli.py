@@ -76,9 +76,12 @@ def _bench_plant_cmd(args: argparse.Namespace) -> int:
 
 
 def _bench_faults_cmd(args: argparse.Namespace) -> int:
-    from smad.sim.fault_report import bench_faults
+    from smad.sim.fault_report import bench_faults, bench_faults_wall
 
-    result = bench_faults(config_from_args(args))
+    cfg = config_from_args(args)
+    result = bench_faults(cfg)
+    if args.wall:
+        result = {"simulated": result, "wall_clock": bench_faults_wall(cfg)}
     print(json.dumps(result) if args.json else json.dumps(result, indent=2))
     return 0
 
@@ -105,4 +108,6 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
         "PWM period and report how long the supervisor took to latch FAULT and the largest duty after.",
     )
     f.add_argument("--json", action="store_true", help="print one JSON object")
+    f.add_argument("--wall", action="store_true",
+                   help="also run each fault on the wall clock (daemon runtime + virtual board, ~40 s)")
     f.set_defaults(func=_bench_faults_cmd)

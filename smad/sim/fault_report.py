@@ -88,3 +88,39 @@ def bench_faults(cfg: Mapping[str, Any], seeds: Sequence[int] = (1, 2, 3)) -> di
         }
     return {"clock": "simulated", "control_period_ms": 1e3 / cfg["rates"]["pwm_hz"], "goal_latency_ms": 80.0,
             "faults": summary}
+
+
+def bench_faults_wall(cfg: Mapping[str, Any], onset_s: float = 4.013) -> dict[str, Any]:
+    """The same faults on the wall clock: the daemon's runtime on the virtual board, in-process."""
+    import time
+
+    from smad.board.virtual import VirtualBoard
+    from smad.control.registry import make_controller
+    from smad.runtime.service import Runtime
+    from smad.sim.scenario import Scenario, scenario_from_config
+
+    period_s = 1.0 / cfg["rates"]["pwm_hz"]
+    control_offset_s = control_cutoff_samples(cfg) / cfg["rates"]["sample_hz"]
+    base = scenario_from_config(cfg)
+    out = {}
+    for name in FAULT_NAMES:
+        scenario = Scenario(tamb_c=base.tamb_c, stress_mpa=base.stress_mpa, faults=(FaultSpec(name, onset_s),))
+        board = VirtualBoard(cfg, scenario)
+        runtime = Runtime(cfg, board, make_controller(cfg, "priming"))
+        runtime.start()
+        time.sleep(0.3)
+        runtime.command("arm", {})
+        deadline = time.monotonic() + onset_s + 2.0
+        while runtime.pipeline.fault is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.2)
+        fault, t_fault = runtime.pipeline.fault, runtime.pipeline.fault_t_s
+        duty_after = max(board.duty_log[round((t_fault + period_s) / period_s) + 1:] or [0.0]) if fault else None
+        runtime.stop("bench")
+        onset = math.ceil(onset_s / period_s - 1e-9) * period_s
+        out[name] = {
+            "detected_as": None if fault is None else fault.name,
+            "latency_ms": None if fault is None else round((t_fault + control_offset_s - onset) * 1e3, 1),
+            "max_duty_after": duty_after,
+        }
+    return {"clock": "wall (virtual board)", "faults": out}

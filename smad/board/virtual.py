@@ -51,6 +51,7 @@ class VirtualBoard:
         self.period_index = -1           # the period the PWM is running; -1 before the first
         self.duty_log: list[float] = []   # duty the PWM ran in each period (for tests and demo)
         self.cpu_s = 0.0                  # CPU time of the board thread (it stands for hardware)
+        self._period_start_s = -1.0       # board time of the period running now
         self._link_cut_s = min((f.t_s for f in scenario.faults if f.name == "link_cut"), default=math.inf)
         self._stall_s = min((f.t_s for f in scenario.faults if f.name == "sample_stall"), default=math.inf)
 
@@ -122,7 +123,8 @@ class VirtualBoard:
 
     # ---- the board's own thread
     def _link_down(self) -> bool:
-        return self._emu is not None and self._emu.t_s >= self._link_cut_s
+        """The link is cut from the first period that starts at or after the cut time."""
+        return self._period_start_s >= self._link_cut_s
 
     def _trip(self, reason: str) -> None:
         if not self._status.failsafe:
@@ -163,10 +165,11 @@ class VirtualBoard:
             period_start = self.epoch_ns + k * self._period_ns
             _sleep_until(period_start, self._stop)
             cpu0 = time.thread_time()
+            self._period_start_s = k * emu.period_s
             duty = self._duty_for(k)
             block, _ = emu.run_period(duty)
             self.duty_log.append(float(np.count_nonzero(block["gate"])) / n)
-            deliver = emu.t_s - emu.period_s < self._stall_s and not self._link_down()
+            deliver = self._period_start_s < self._stall_s and not self._link_down()
             for i in range(0, n, self._batch):
                 j = min(n, i + self._batch)
                 _sleep_until(period_start + j * self._sample_ns, self._stop)

@@ -1,0 +1,152 @@
+"""`smad bench campaign`: how fast complete trials run, and how a campaign scales with --jobs.
+
+Figures only; nothing here passes or fails. A "complete trial" is the whole closed loop of
+`smad sim trial`: emulated board (plant, chain, 5 kHz samples), data processor, controller and the
+metrics, for the full protocol of 7.2 (90 s simulated; 42 s without priming).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import importlib
+import multiprocessing
+import os
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from typing import Any
+
+from smad.experiments.campaign import guarded_trial, run_specs
+from smad.experiments.conditions import TrialSpec, campaign_specs
+from smad.experiments.protocol import plan_for_controller
+from smad.experiments.trial import run_trial
+
+THESIS_CONTROLLERS = ("priming", "no-priming")
+
+
+@contextmanager
+def one_core() -> Iterator[int | None]:
+    """Pin this process to one CPU for the duration (restored after, so pool workers get all)."""
+    if not hasattr(os, "sched_setaffinity"):
+        yield None
+        return
+    before = os.sched_getaffinity(0)
+    cpu = sorted(before)[-1]
+    os.sched_setaffinity(0, {cpu})
+    try:
+        yield cpu
+    finally:
+        os.sched_setaffinity(0, before)
+
+
+def thesis_specs(cfg: Mapping[str, Any], seed: int = 0) -> list[TrialSpec]:
+    """The 350 trials of chapter 7: A with both controllers (300), B (30), C (20)."""
+    return campaign_specs(cfg, ("A", "B", "C"), THESIS_CONTROLLERS, 10, seed)
+
+
+def _sim_seconds(cfg: Mapping[str, Any], specs: Sequence[TrialSpec]) -> float:
+    return float(sum(plan_for_controller(cfg, s.controller).duration_s for s in specs))
+
+
+def _spread(specs: Sequence[TrialSpec], n: int) -> list[TrialSpec]:
+    """n specs evenly spread over the list, so a batch has the campaign's mix of trial kinds."""
+    if n >= len(specs):
+        return list(specs)
+    step = len(specs) / n
+    return [specs[int(i * step)] for i in range(n)]
+
+
+def _warm() -> int:
+    """Import what a trial needs, so worker start-up is timed apart from the trials."""
+    for module in ("smad.control.registry", "smad.sim.loop", "smad.experiments.trial"):
+        importlib.import_module(module)
+
+    time.sleep(0.2)   # hold this worker so the next warm-up lands on another one
+    return os.getpid()
+
+
+def _time_batch(cfg: Mapping[str, Any], batch: Sequence[TrialSpec], jobs: int) -> tuple[float, float, int]:
+    """(start-up s, batch wall s, errors) for `batch` at `jobs` workers, as run_specs runs it."""
+    if jobs <= 1:
+        start = time.perf_counter()
+        rows = run_specs(cfg, batch, jobs=1, executor="process", progress=False)
+        return 0.0, time.perf_counter() - start, sum(1 for r in rows if "error" in r)
+    ctx = multiprocessing.get_context("spawn")
+    start = time.perf_counter()
+    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+        list(pool.map(_warm_task, range(jobs)))
+        startup = time.perf_counter() - start
+        start = time.perf_counter()
+        rows = list(pool.map(guarded_trial, [run_trial] * len(batch), [cfg] * len(batch), batch))
+        wall = time.perf_counter() - start
+    return startup, wall, sum(1 for r in rows if "error" in r)
+
+
+def _warm_task(_: int) -> int:
+    return _warm()
+
+
+def bench_campaign(
+    cfg: Mapping[str, Any], trials: int = 2, jobs_levels: Sequence[int] = (1, 2), pool_trials: int = 16,
+    seed: int = 0,
+) -> dict[str, Any]:
+    full = thesis_specs(cfg, seed)
+    # One core: the same number of trials of each controller, from across condition A.
+    per_ctrl: dict[str, dict[str, float]] = {}
+    with one_core() as cpu:
+        total_sim = total_wall = 0.0
+        for ctrl in THESIS_CONTROLLERS:
+            specs = _spread([s for s in full if s.controller == ctrl and s.condition == "A"], trials)
+            start = time.perf_counter()
+            for spec in specs:
+                run_trial(cfg, spec)
+            wall = time.perf_counter() - start
+            sim = _sim_seconds(cfg, specs)
+            per_ctrl[ctrl] = {"trials": len(specs), "sim_seconds": sim, "wall_seconds": round(wall, 3),
+                              "realtime_factor": round(sim / wall, 1)}
+            total_sim += sim
+            total_wall += wall
+    realtime = total_sim / total_wall
+
+    scaling: dict[str, dict[str, float]] = {}
+    batch = _spread(full, pool_trials)
+    batch_sim = _sim_seconds(cfg, batch)
+    for jobs in jobs_levels:
+        startup, wall, errors = _time_batch(cfg, batch, jobs)
+        scaling[str(jobs)] = {
+            "trials": len(batch),
+            "startup_seconds": round(startup, 3),
+            "wall_seconds": round(wall, 3),
+            "trials_per_s": round(len(batch) / wall, 3),
+            "sim_s_per_wall_s": round(batch_sim / wall, 1),
+            "errors": errors,
+        }
+    thesis_sim = _sim_seconds(cfg, full)
+    # start-up once, then the steady rate of the warm pool
+    projected = {
+        jobs: round(v["startup_seconds"] + thesis_sim / v["sim_s_per_wall_s"], 1)
+        for jobs, v in scaling.items() if v["sim_s_per_wall_s"]
+    }
+    base = scaling.get("1")
+    speedup = {
+        jobs: round(v["sim_s_per_wall_s"] / base["sim_s_per_wall_s"], 2) for jobs, v in scaling.items()
+    } if base else {}
+    return {
+        "realtime_factor": round(realtime, 1),
+        "one_core": {"cpu": cpu, "sim_seconds": total_sim, "wall_seconds": round(total_wall, 3),
+                     "per_controller": per_ctrl},
+        "jobs_scaling": scaling,
+        "speedup_vs_jobs_1": speedup,
+        "thesis_evaluation": {
+            "trials": len(full),
+            "sim_seconds": thesis_sim,
+            "projected_wall_s_one_core": round(thesis_sim / realtime, 1),
+            "projected_wall_s_by_jobs": projected,
+            "note": "projection = pool start-up + simulated seconds / warm-pool rate; jobs 1 runs "
+                    "in-process as `smad sim campaign --jobs 1` does",
+        },
+        "cpu_count": os.cpu_count(),
+    }
+
+
+__all__ = ["bench_campaign", "one_core", "thesis_specs"]

@@ -1,0 +1,355 @@
+"""Campaigns: many trials fanned out over an executor, then grouped into the thesis's statistics.
+
+Executors
+  serial          in this process (jobs <= 1 with the default "process" executor is the same)
+  process         a local spawn-context process pool of `jobs` workers (concurrent.futures)
+  dask:ADDRESS    a running Dask distributed scheduler, e.g. dask:tcp://10.0.0.5:8786
+  dask:local[:N]  a throw-away LocalCluster of N single-threaded worker processes (default jobs)
+Every trial is a pure function of (config, spec) and carries its own seed, so the executor and the
+number of workers never change a result; results come back in spec order whatever the finish order.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import csv
+import json
+import math
+import multiprocessing
+import sys
+import traceback
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from smad.config import config_hash
+from smad.experiments.conditions import TrialSpec, stress_label
+from smad.experiments.trial import jsonable, run_trial, spec_fields
+
+TrialFn = Callable[[Mapping[str, Any], TrialSpec], dict[str, Any]]
+
+
+def guarded_trial(trial_fn: TrialFn, cfg: Mapping[str, Any], spec: TrialSpec) -> dict[str, Any]:
+    """Run one trial; an exception becomes an `error` row so one bad trial cannot sink a campaign."""
+    try:
+        return trial_fn(cfg, spec)
+    except Exception as exc:  # any failure is reported in the row and fails the CLI's exit code
+        row: dict[str, Any] = {
+            "controller": spec.controller, "condition": spec.condition, "setting": spec.setting,
+            "c_scenario": spec.c_scenario, "trial": spec.trial, "tamb_c": spec.tamb_c,
+            "stress_mpa": spec.stress_mpa, "final_stress_mpa": spec.final_stress_mpa, "seed": spec.seed,
+        }
+        row["error"] = f"{type(exc).__name__}: {exc}"
+        row["traceback"] = traceback.format_exc(limit=8)
+        return row
+
+
+def _progress(total: int, enabled: bool, desc: str) -> tqdm:
+    return tqdm(total=total, file=sys.stderr, disable=not enabled, desc=desc, unit="trial", dynamic_ncols=True)
+
+
+def _run_serial(cfg: Mapping[str, Any], specs: Sequence[TrialSpec], trial_fn: TrialFn, bar: tqdm) -> list:
+    out = []
+    for spec in specs:
+        out.append(guarded_trial(trial_fn, cfg, spec))
+        bar.update(1)
+    return out
+
+
+def _run_pool(
+    cfg: Mapping[str, Any], specs: Sequence[TrialSpec], trial_fn: TrialFn, jobs: int, bar: tqdm
+) -> list:
+    # spawn, not fork: the parent may hold threads (tqdm monitor, dask) and fork would copy locks.
+    ctx = multiprocessing.get_context("spawn")
+    results: list[Any] = [None] * len(specs)
+    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+        futures = {pool.submit(guarded_trial, trial_fn, cfg, spec): i for i, spec in enumerate(specs)}
+        for fut in cf.as_completed(futures):
+            results[futures[fut]] = fut.result()
+            bar.update(1)
+    return results
+
+
+def _run_dask(
+    cfg: Mapping[str, Any], specs: Sequence[TrialSpec], trial_fn: TrialFn, target: str, jobs: int, bar: tqdm
+) -> list:
+    from distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    if target == "local" or target.startswith("local:"):
+        n = int(target.split(":", 1)[1]) if ":" in target else max(jobs, 1)
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+        client = Client(cluster)
+    else:
+        client = Client(target)
+    try:
+        cfg_future = client.scatter(dict(cfg), broadcast=True)
+        # pure=False: two identical specs are still two trials, never a cached result
+        futures = [
+            client.submit(guarded_trial, trial_fn, cfg_future, spec, pure=False) for spec in specs
+        ]
+        index = {fut.key: i for i, fut in enumerate(futures)}
+        results: list[Any] = [None] * len(specs)
+        for fut in as_completed(futures):
+            results[index[fut.key]] = fut.result()
+            bar.update(1)
+        return results
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def run_specs(
+    cfg: Mapping[str, Any],
+    specs: Sequence[TrialSpec],
+    *,
+    jobs: int = 1,
+    executor: str = "process",
+    trial_fn: TrialFn = run_trial,
+    progress: bool = True,
+    desc: str = "trials",
+) -> list[dict[str, Any]]:
+    """Run every spec; rows come back in spec order."""
+    with _progress(len(specs), progress, desc) as bar:
+        if executor == "serial" or (executor == "process" and jobs <= 1):
+            return _run_serial(cfg, specs, trial_fn, bar)
+        if executor == "process":
+            return _run_pool(cfg, specs, trial_fn, jobs, bar)
+        if executor.startswith("dask:"):
+            return _run_dask(cfg, specs, trial_fn, executor[len("dask:"):], jobs, bar)
+    raise ValueError(f"unknown executor {executor!r}: expected serial, process, dask:ADDRESS or dask:local[:N]")
+
+
+# ---------------------------------------------------------------- statistics
+
+
+def _stats(values: Iterable[Any]) -> dict[str, float | int]:
+    """Mean and sample standard deviation (n-1, as for the thesis's sets of ten) of finite values."""
+    v = np.asarray([x for x in values if x is not None and isinstance(x, (int, float)) and math.isfinite(x)],
+                   dtype=np.float64)
+    if v.size == 0:
+        return {"mean": math.nan, "std": math.nan, "min": math.nan, "max": math.nan, "n": 0}
+    return {
+        "mean": float(np.mean(v)),
+        "std": float(np.std(v, ddof=1)) if v.size > 1 else 0.0,
+        "min": float(np.min(v)),
+        "max": float(np.max(v)),
+        "n": int(v.size),
+    }
+
+
+STAT_FIELDS: tuple[str, ...] = (
+    "t_ad_s", "t_ad_true_s", "sm_pct", "sv_pct", "sv_min_pct", "sv_max_pct",
+    "low_sm_pct", "low_sv_pct", "low_sv_min_pct", "low_sv_max_pct",
+    "high_sm_pct", "high_sv_pct", "high_sv_min_pct", "high_sv_max_pct",
+    "energy_primed_j", "energy_primed_est_j", "energy_preheat_j", "power_primed_mean_w",
+    "tpeak_est_c", "tpeak_true_c", "margin_at_command_c", "preheat_overshoot_c", "tamb_act_c",
+    "xi_deficit_max", "maintain_start_s",
+)
+
+
+def group_rows(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """One entry per (controller, setting): the mean +- std behind each bar of Figs. 7.11-7.35."""
+    groups: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
+    for row in rows:
+        groups.setdefault((row["controller"], row["setting"]), []).append(row)
+    out = []
+    for (controller, setting), members in groups.items():
+        first = members[0]
+        # A trial that ended in FAULT (the supervisor cut the power) has no valid actuation; like
+        # a trial the experimenter would repeat, it is counted but kept out of the statistics.
+        ok = [m for m in members if "error" not in m and not m.get("faulted")]
+        entry: dict[str, Any] = {
+            "controller": controller,
+            "setting": setting,
+            "condition": first["condition"],
+            "c_scenario": first.get("c_scenario"),
+            "tamb_c": first["tamb_c"],
+            "stress_mpa": first["stress_mpa"],
+            "final_stress_mpa": first.get("final_stress_mpa"),
+            "trials": len(members),
+            "errors": len(members) - len(ok),
+            "t_ad_missing": sum(1 for m in ok if not _finite(m.get("t_ad_s"))),
+            "unintended_actuation": sum(1 for m in ok if m.get("unintended_actuation")),
+            "faulted": sum(1 for m in members if m.get("faulted")),
+        }
+        for name in STAT_FIELDS:
+            if any(name in m for m in ok):
+                entry[name] = _stats(m.get(name) for m in ok)
+        out.append(entry)
+    return out
+
+
+def _finite(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _mean(entry: Mapping[str, Any] | None, name: str) -> float:
+    if entry is None or name not in entry:
+        return math.nan
+    return float(entry[name]["mean"])
+
+
+def improvement_factors(groups: Sequence[Mapping[str, Any]], baseline: str = "no-priming") -> list[dict]:
+    """Fig. 7.35: mean t_AD without priming / mean t_AD with, per condition-A setting."""
+    base = {g["setting"]: g for g in groups if g["controller"] == baseline and g["condition"] == "A"}
+    out = []
+    for g in groups:
+        if g["controller"] == baseline or g["condition"] != "A" or g["setting"] not in base:
+            continue
+        num, den = _mean(base[g["setting"]], "t_ad_s"), _mean(g, "t_ad_s")
+        out.append({
+            "controller": g["controller"], "setting": g["setting"], "tamb_c": g["tamb_c"],
+            "stress_mpa": g["stress_mpa"], "factor": num / den if den > 0 else math.nan,
+        })
+    return out
+
+
+def _linear_fit(x: Sequence[float], y: Sequence[float]) -> dict[str, float]:
+    xa, ya = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    ok = np.isfinite(xa) & np.isfinite(ya)
+    if ok.sum() < 2:
+        return {"slope": math.nan, "intercept": math.nan, "r2": math.nan}
+    slope, intercept = np.polyfit(xa[ok], ya[ok], 1)
+    pred = slope * xa[ok] + intercept
+    ss_res = float(np.sum((ya[ok] - pred) ** 2))
+    ss_tot = float(np.sum((ya[ok] - np.mean(ya[ok])) ** 2))
+    return {"slope": float(slope), "intercept": float(intercept), "r2": 1.0 - ss_res / ss_tot if ss_tot else 1.0}
+
+
+def trends(rows: Sequence[Mapping[str, Any]], groups: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """The thesis's qualitative claims, as numbers: t_AD vs T_amb,act per stress (7.5.1.1) and
+    vs sigma, SM vs sigma, T_peak vs sigma (linear, below ~130 C)."""
+    out: dict[str, Any] = {}
+    controllers = sorted({r["controller"] for r in rows})
+    for ctrl in controllers:
+        a_rows = [r for r in rows if r["controller"] == ctrl and r["condition"] == "A" and "error" not in r]
+        if not a_rows:
+            continue
+        per_stress = {}
+        for s in sorted({r["stress_mpa"] for r in a_rows}):
+            sel = [r for r in a_rows if r["stress_mpa"] == s]
+            per_stress[stress_label(s)] = _linear_fit([r["tamb_act_c"] for r in sel], [r["t_ad_s"] for r in sel])
+        a_groups = [g for g in groups if g["controller"] == ctrl and g["condition"] == "A"]
+        by_stress_mean = {}
+        for s in sorted({g["stress_mpa"] for g in a_groups}):
+            vals = [_mean(g, "t_ad_s") for g in a_groups if g["stress_mpa"] == s]
+            by_stress_mean[stress_label(s)] = float(np.nanmean(vals)) if vals else math.nan
+        tp = _linear_fit([r["stress_mpa"] for r in a_rows], [r["tpeak_true_c"] for r in a_rows])
+        out[ctrl] = {
+            "t_ad_vs_tamb_act": per_stress,
+            "t_ad_mean_by_stress_s": by_stress_mean,
+            "t_ad_rises_with_stress": bool(np.all(np.diff(list(by_stress_mean.values())) > 0)),
+            "tpeak_true_vs_stress": tp,
+        }
+    return out
+
+
+DIAGNOSTIC_FIELDS: tuple[str, ...] = (
+    "t_ad_s", "t_ad_true_s", "margin_at_command_c", "preheat_overshoot_c", "energy_primed_j",
+    "power_primed_mean_w", "xi_deficit_max", "t_est_minus_true_c", "t_ref_minus_tpeak_est_c",
+)
+
+
+def diagnostics(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """Pooled over a controller's trials in one condition: what explains its t_AD (see
+    docs/experiments.md): how far below the true peak the wire waited, how good its T_peak
+    estimate was, how much the bench's t_AD differs from the true one."""
+    out = []
+    keys = sorted({(r["controller"], r["condition"]) for r in rows})
+    for ctrl, cond in keys:
+        sel = [r for r in rows if r["controller"] == ctrl and r["condition"] == cond
+               and "error" not in r and not r.get("faulted")]
+        entry: dict[str, Any] = {"controller": ctrl, "condition": cond, "trials": len(sel)}
+        for name in DIAGNOSTIC_FIELDS:
+            entry[name] = _stats(r.get(name) for r in sel)
+        entry["t_ad_minus_true_s"] = _stats(
+            r["t_ad_s"] - r["t_ad_true_s"] for r in sel if _finite(r.get("t_ad_s")) and _finite(r.get("t_ad_true_s"))
+        )
+        entry["tpeak_est_minus_true_c"] = _stats(
+            r["tpeak_est_c"] - r["tpeak_true_c"] for r in sel
+            if _finite(r.get("tpeak_est_c")) and _finite(r.get("tpeak_true_c"))
+        )
+        out.append(entry)
+    return out
+
+
+def summarise(rows: Sequence[Mapping[str, Any]], cfg: Mapping[str, Any], meta: Mapping[str, Any]) -> dict:
+    from smad.experiments.thesis import compare
+
+    groups = group_rows(rows)
+    factors = improvement_factors(groups)
+    summary = {
+        "config_hash": config_hash(cfg),
+        "campaign": dict(meta),
+        "trials": len(rows),
+        "errors": sum(1 for r in rows if "error" in r),
+        "groups": groups,
+        "improvement": factors,
+        "trends": trends(rows, groups),
+        "diagnostics": diagnostics(rows),
+    }
+    summary["comparison"] = compare(summary, meta.get("zero_shift"))
+    return jsonable(summary)
+
+
+# ---------------------------------------------------------------- files
+
+CSV_FIRST = ("controller", "condition", "setting", "c_scenario", "trial", "tamb_c", "stress_mpa",
+             "final_stress_mpa", "seed", "t_ad_s", "t_ad_true_s", "sm_pct", "sv_pct", "sv_min_pct",
+             "sv_max_pct", "unintended_actuation", "energy_primed_j", "tpeak_est_c", "tpeak_true_c")
+
+
+def write_csv(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
+    keys = list(CSV_FIRST)
+    for row in rows:
+        keys += [k for k in row if k not in keys and k != "traceback"]
+    with path.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=keys, extrasaction="ignore")
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: _csv_value(row.get(k)) for k in keys})
+
+
+def _csv_value(v: Any) -> Any:
+    if isinstance(v, float):
+        return "" if not math.isfinite(v) else repr(round(v, 6))
+    if isinstance(v, (list, tuple)):
+        return json.dumps(jsonable(v))
+    return "" if v is None else v
+
+
+def write_outputs(
+    rows: Sequence[Mapping[str, Any]], summary: Mapping[str, Any], out_dir: Path, plots: bool = True
+) -> list[Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = [out_dir / "trials.csv", out_dir / "summary.json"]
+    write_csv(rows, written[0])
+    written[1].write_text(json.dumps(summary, indent=2) + "\n")
+    if plots:
+        from smad.experiments.plots import campaign_figures
+
+        written += campaign_figures(summary, rows, out_dir)
+    from smad.experiments.thesis import comparison_markdown
+
+    md = out_dir / "comparison.md"
+    md.write_text(comparison_markdown(summary))
+    written.append(md)
+    return written
+
+
+__all__ = [
+    "group_rows",
+    "guarded_trial",
+    "improvement_factors",
+    "run_specs",
+    "spec_fields",
+    "summarise",
+    "trends",
+    "write_csv",
+    "write_outputs",
+]

@@ -1,0 +1,263 @@
+"""`smad sim trial`, `smad sim campaign` and `smad bench campaign`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from smad.cli import config_from_args, group
+from smad.config import get
+
+# The CLI is built for every `smad` command, so the numpy-heavy modules are imported only when an
+# experiments command runs. These must match smad.experiments.conditions.CONDITIONS (tested).
+CONDITION_CHOICES = ("A", "B", "C")
+
+
+def _controller_names() -> tuple[str, ...]:
+    from smad.control.registry import controller_names
+
+    return controller_names()
+
+
+TRIAL_KEYS = ("controller", "condition", "tamb_c", "stress_mpa", "seed", "t_ad_s", "t_ad_true_s", "sm_pct",
+              "sv_pct", "unintended_actuation", "energy_primed_j", "tpeak_est_c", "tpeak_true_c")
+
+
+def _fmt(v: Any, unit: str = "", digits: int = 2) -> str:
+    if v is None:
+        return "n/a"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.{digits}f}{unit}"
+    return f"{v}{unit}"
+
+
+def _trial_cmd(args: argparse.Namespace) -> int:
+    from smad.experiments.conditions import single_spec
+    from smad.experiments.protocol import uses_priming
+    from smad.experiments.trial import jsonable, simulate_trial
+
+    cfg = config_from_args(args)
+    controller = args.controller or get(cfg, "controller.name")
+    _parse_controllers(controller)
+    if args.condition != "A" and not uses_priming(controller):
+        print(f"smad: condition {args.condition} needs a priming controller (thesis 7.3); "
+              f"{controller} has no maintenance phase", file=sys.stderr)
+        return 2
+    spec = single_spec(cfg, controller, args.condition, args.tamb_c, args.stress_mpa, args.seed,
+                       args.final_stress_mpa)
+    run = simulate_trial(cfg, spec)
+    m = jsonable(run.metrics)
+    if args.plot:
+        from smad.experiments.plots import plot_trial
+
+        plot_trial(run, Path(args.plot))
+    if args.json:
+        print(json.dumps(m))
+        return 0
+    plan = run.plan
+    print(f"trial: {m['controller']}, condition {m['condition']} ({m['setting']}), seed {m['seed']}")
+    print(f"  T_amb setpoint {m['tamb_c']:+.1f} °C, at the command {_fmt(m['tamb_act_c'], ' °C', 1)}; "
+          f"sigma {m['stress_mpa']:.1f} MPa" + (f" -> {m['final_stress_mpa']:.1f} MPa at "
+                                                f"{m['stress_change_t_s']:.1f} s" if m.get('final_stress_mpa') else ""))
+    if m["door_openings"]:
+        print("  door open: " + ", ".join(f"{a:.1f}-{b:.1f} s" for a, b in m["door_openings"]))
+    arm = f"ARM at {plan.buffer_s:.1f} s, " if plan.priming else ""
+    print(f"  protocol: {arm}ACTUATE at "
+          f"{plan.actuate_at_s:.1f} s, RELEASE at {plan.release_at_s:.1f} s, end {plan.duration_s:.1f} s")
+    if plan.priming:
+        print(f"  maintenance from {_fmt(m['maintain_start_s'], ' s', 2)} "
+              f"(preheat overshoot {_fmt(m['preheat_overshoot_c'], ' °C', 1)} over the true peak)")
+    print(f"  t_AD {_fmt(m['t_ad_s'], ' s')} (from R, 40 ms grid); true {_fmt(m['t_ad_true_s'], ' s', 3)}")
+    print(f"  T_peak estimate {_fmt(m['tpeak_est_c'], ' °C', 1)}, true {_fmt(m['tpeak_true_c'], ' °C', 1)}; "
+          f"wire {_fmt(m['margin_at_command_c'], ' °C', 1)} below its true peak at the command")
+    if plan.priming:
+        if m["condition"] == "C":
+            print(f"  SM low-σ {_fmt(m['low_sm_pct'], ' %', 3)} (SV {_fmt(m['low_sv_pct'], ' %', 3)}), "
+                  f"high-σ {_fmt(m['high_sm_pct'], ' %', 3)} (SV {_fmt(m['high_sv_pct'], ' %', 3)}), "
+                  "0.417 % adjusted")
+        else:
+            print(f"  SM {_fmt(m['sm_pct'], ' %', 3)}, SV {_fmt(m['sv_min_pct'], '', 3)}..."
+                  f"{_fmt(m['sv_max_pct'], ' %', 3)} (range {_fmt(m['sv_pct'], ' %', 3)})")
+        print(f"  unintended actuation {_fmt(m['unintended_actuation'])} (worst xi_M deficit "
+              f"{_fmt(m['xi_deficit_max'], '', 3)}); energy while primed {_fmt(m['energy_primed_j'], ' J', 1)} "
+              f"(bench estimate {_fmt(m['energy_primed_est_j'], ' J', 1)}), mean "
+              f"{_fmt(m['power_primed_mean_w'], ' W', 2)}")
+    if args.plot:
+        print(f"  plot: {args.plot}")
+    return 0
+
+
+def _parse_controllers(text: str) -> list[str]:
+    known = _controller_names()
+    names = [c.strip() for c in text.split(",") if c.strip()]
+    bad = [c for c in names if c not in known]
+    if bad or not names:
+        raise SystemExit(f"smad: unknown controller(s) {', '.join(bad) or repr(text)}; known: {', '.join(known)}")
+    return names
+
+
+def _parse_conditions(text: str) -> list[str]:
+    if text.lower() == "all":
+        return list(CONDITION_CHOICES)
+    conds = [c.strip().upper() for c in text.split(",") if c.strip()]
+    bad = [c for c in conds if c not in CONDITION_CHOICES]
+    if bad:
+        raise SystemExit(f"smad: unknown condition(s) {', '.join(bad)}; expected A, B, C or all")
+    return conds
+
+
+def _campaign_command(args: argparse.Namespace) -> str:
+    """The command line that reproduces this campaign's results (jobs/executor do not change them)."""
+    parts = ["smad", "sim", "campaign", "--condition", args.condition, "--controller", args.controller,
+             "--trials", str(args.trials), "--seed", str(args.seed), "--out", args.out]
+    for f in args.config:
+        parts += ["--config", f]
+    for s in args.sets:
+        parts += ["--set", s]
+    if args.doc:
+        parts += ["--doc", args.doc]
+    return " ".join(shlex.quote(p) for p in parts)
+
+
+def _campaign_cmd(args: argparse.Namespace) -> int:
+    from smad.experiments.campaign import run_specs, summarise, write_outputs
+    from smad.experiments.conditions import campaign_specs
+    from smad.experiments.protocol import uses_priming
+    from smad.experiments.trial import jsonable
+
+    cfg = config_from_args(args)
+    controllers = _parse_controllers(args.controller)
+    conditions = _parse_conditions(args.condition)
+    specs = campaign_specs(cfg, conditions, controllers, args.trials, args.seed)
+    if not specs:
+        print("smad: nothing to run (B and C need a priming controller)", file=sys.stderr)
+        return 2
+    skipped = [c for c in controllers if not uses_priming(c)]
+    if skipped and any(c != "A" for c in conditions):
+        print(f"smad: {', '.join(skipped)} run in condition A only (thesis 7.3)", file=sys.stderr)
+    jobs = args.jobs if args.jobs > 0 else (os.cpu_count() or 1)
+    t0 = time.perf_counter()
+    rows = run_specs(cfg, specs, jobs=jobs, executor=args.executor, progress=not args.no_progress,
+                     desc="campaign")
+    zero_shift = None
+    if "C" in conditions:
+        from smad.experiments.trial import zero_shift_experiment
+
+        try:
+            zero_shift = jsonable(zero_shift_experiment(cfg, seed=args.seed))
+        except Exception as exc:  # a side experiment; its failure is reported, not fatal
+            zero_shift = {"error": f"{type(exc).__name__}: {exc}"}
+            print(f"smad: Fig. 7.30 zero-shift experiment failed: {exc}", file=sys.stderr)
+    wall_s = time.perf_counter() - t0
+    meta = {
+        "conditions": conditions, "controllers": controllers, "trials_per_setting": args.trials,
+        "seed": args.seed, "executor": args.executor, "jobs": jobs, "wall_s": round(wall_s, 2),
+        "sim_seconds": float(sum(r.get("sim_seconds", 0.0) for r in rows)),
+        "command": _campaign_command(args),
+        "zero_shift": zero_shift,
+    }
+    summary = summarise(rows, cfg, meta)
+    out_dir = Path(args.out)
+    written = write_outputs(rows, summary, out_dir, plots=not args.no_plots)
+    if args.doc:
+        from smad.experiments.report import update_doc
+
+        update_doc(Path(args.doc), summary)
+        written.append(Path(args.doc))
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"{len(rows)} trials ({summary['errors']} errors) in {wall_s:.1f} s with {args.executor} "
+              f"x{jobs}; wrote {len(written)} files to {out_dir}")
+        for r in summary["comparison"]:
+            print(f"  {r['controller']:>16} | {r['quantity']:<46} | thesis {r['thesis']:<12} | "
+                  f"sim {r['simulated']:<20} | {r['verdict']}")
+    return 1 if summary["errors"] else 0
+
+
+def _bench_campaign_cmd(args: argparse.Namespace) -> int:
+    from smad.experiments.bench import bench_campaign
+    from smad.experiments.trial import jsonable
+
+    cfg = config_from_args(args)
+    jobs_levels = [int(j) for j in args.jobs.split(",") if j.strip()]
+    result = bench_campaign(cfg, trials=args.trials, jobs_levels=jobs_levels, pool_trials=args.pool_trials,
+                            seed=args.seed)
+    if args.json:
+        print(json.dumps(jsonable(result)))
+    else:
+        for key, value in result.items():
+            print(f"{key:>28}: {value}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
+    sim = group(sub, "sim", "simulated-time runs of the closed loop")
+    p = sim.add_parser(
+        "trial", parents=[common], help="one thesis trial (7.2) in simulated time, with its 7.4 metrics",
+        description="Run one trial of the thesis protocol (buffer, ARM, maintain, ACTUATE at 60 s, "
+        "RELEASE, cool down; no-priming: ACTUATE after the buffer) against the simulated wire and "
+        "print t_AD, SM, SV and the ground-truth metrics.",
+    )
+    p.add_argument("--controller", default=None, metavar="NAME",
+                   help="priming, no-priming, probing-half, probing-minus or probing-bangbang "
+                   "(default: controller.name from the config, priming)")
+    p.add_argument("--condition", choices=CONDITION_CHOICES, default="A",
+                   help="test condition of 7.3 (default A)")
+    p.add_argument("--tamb-c", type=float, default=None,
+                   help="chamber setpoint (default: environment.chamber.setpoint_c for A, the "
+                   "door-closed fridge temperature for B and C)")
+    p.add_argument("--stress-mpa", type=float, default=None,
+                   help="(initial) wire stress, default the 2 lb load (~189 MPa; C: ~101 MPa)")
+    p.add_argument("--final-stress-mpa", type=float, default=None,
+                   help="condition C: stress after the one-time change (default the other end of 101/277)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--plot", metavar="FILE", default=None, help="write a Fig. 7.1-style PNG of the trial")
+    p.set_defaults(func=_trial_cmd)
+
+    c = sim.add_parser(
+        "campaign", parents=[common], help="the thesis's test campaign (7.3) over a process pool or Dask",
+        description="Run many trials (test conditions A, B, C of 7.3), write trials.csv, summary.json, "
+        "comparison.md and Fig. 7.11/7.16/7.17/7.19/7.21/7.35-style PNGs.",
+    )
+    c.add_argument("--condition", default="all", help="A, B, C, a comma list, or all (default all)")
+    c.add_argument("--controller", default="priming,no-priming",
+                   help="comma-separated controllers (default priming,no-priming)")
+    c.add_argument("--trials", type=int, default=10, help="trials per setting (default 10, as 7.3)")
+    c.add_argument("--jobs", type=int, default=0, help="worker processes (default: all cores)")
+    c.add_argument("--executor", default="process",
+                   help="process (default), serial, dask:ADDRESS, or dask:local[:N]")
+    c.add_argument("--seed", type=int, default=0, help="campaign seed; each trial's seed derives from it")
+    c.add_argument("--out", default="runs/campaign", help="output directory (default runs/campaign)")
+    c.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    c.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    c.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    c.add_argument("--doc", metavar="FILE", default=None,
+                   help="also rewrite the generated section of this markdown file (docs/experiments.md)")
+    c.set_defaults(func=_campaign_cmd)
+
+    bench = group(sub, "bench", "benchmarks: print figures, never pass/fail")
+    b = bench.add_parser(
+        "campaign", parents=[common], help="realtime factor of complete trials, and pool scaling",
+        description="Time complete closed-loop trials (plant + chain + processing + controller) on "
+        "one core, then batches on the process pool at each --jobs level, and project the thesis's "
+        "350-trial evaluation.",
+    )
+    b.add_argument("--trials", type=int, default=2, help="one-core trials per controller (default 2)")
+    b.add_argument("--jobs", default="1,2", help="comma list of pool sizes to time (default 1,2)")
+    b.add_argument("--pool-trials", type=int, default=16, help="trials per pool batch (default 16)")
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--json", action="store_true", help="print one JSON object")
+    b.set_defaults(func=_bench_campaign_cmd)
+
+
+__all__ = ["register"]

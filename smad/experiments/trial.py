@@ -1,0 +1,268 @@
+"""One trial end to end: spec -> scenario + command schedule -> closed-loop simulation -> metrics.
+
+`run_trial` is a pure function of (config, spec): the same seed gives the same result on any
+executor, which is what lets a campaign fan out over processes or a Dask cluster.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from smad.experiments import metrics as mx
+from smad.experiments.conditions import ScenarioDraw, TrialSpec, draw_scenario
+from smad.experiments.protocol import TrialPlan, plan_for_controller
+from smad.plant.material import WireModel
+
+# States that count as "primed" for energy: the controller is holding the wire at the peak.
+_PRIMED_STATE = "MAINTAIN"
+_PREHEAT_STATE = "PREHEAT"
+
+
+@dataclass
+class TrialRun:
+    """Everything a trial produced: inputs, the raw simulation, and its metrics."""
+
+    spec: TrialSpec
+    plan: TrialPlan
+    draw: ScenarioDraw
+    sim: Any                   # smad.sim.loop.SimResult
+    metrics: dict[str, Any]
+
+
+def _ffill(x: np.ndarray) -> np.ndarray:
+    """Carry the last finite value forward (R_sma is NaN in periods with no usable ON sample)."""
+    x = np.asarray(x, dtype=np.float64).copy()
+    ok = np.isfinite(x)
+    if not ok.any():
+        return x
+    idx = np.where(ok, np.arange(len(x)), 0)
+    np.maximum.accumulate(idx, out=idx)
+    out = x[idx]
+    out[: int(np.argmax(ok))] = np.nan
+    return out
+
+
+def _last_finite_before(t_s: np.ndarray, values: np.ndarray | None, t_limit_s: float) -> float:
+    if values is None:
+        return math.nan
+    sel = (t_s < t_limit_s) & np.isfinite(values)
+    return float(values[sel][-1]) if sel.any() else math.nan
+
+
+def _mean_over(mask: np.ndarray, a: np.ndarray | None, b: np.ndarray | None) -> float:
+    """Mean of a - b over the masked, finite records; NaN if either is missing."""
+    if a is None or b is None or not mask.any():
+        return math.nan
+    d = (np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64))[mask]
+    d = d[np.isfinite(d)]
+    return float(np.mean(d)) if d.size else math.nan
+
+
+def _strain_block(prefix: str, stats: mx.StrainStats) -> dict[str, float]:
+    return {
+        f"{prefix}sm_pct": stats.sm_pct,
+        f"{prefix}sv_pct": stats.sv_pct,
+        f"{prefix}sv_min_pct": stats.sv_min_pct,
+        f"{prefix}sv_max_pct": stats.sv_max_pct,
+    }
+
+
+def evaluate(cfg: Mapping[str, Any], spec: TrialSpec, plan: TrialPlan, draw: ScenarioDraw, sim: Any) -> dict:
+    """The metrics of 7.4 (and the ground-truth ones) for one simulated trial."""
+    wire = WireModel.from_config(cfg["plant"])
+    t = np.asarray(sim.t_s, dtype=np.float64)
+    period_s = float(sim.period_s)
+    t_truth = t + period_s                    # WireTruth is the state at the end of each period
+    state = np.asarray(sim.state)
+    maintain = mx.maintenance_mask(state, _PRIMED_STATE)
+    preheat = mx.maintenance_mask(state, _PREHEAT_STATE)
+    t_cmd = plan.actuate_at_s
+
+    t_ad = mx.actuation_delay_s(t, sim.resistance_ohm, t_cmd, plan.release_at_s, period_s)
+    t_ad_true = mx.actuation_delay_true_s(t_truth, sim.truth_xi_m, sim.truth_stress_mpa, t_cmd, wire)
+
+    # Strain (Fig. 7.2): zero at the steady actuated displacement, over the nominal length.
+    zero_mm = mx.actuated_zero_mm(t, sim.displacement_mm, plan.release_at_s)
+    strain = mx.strain_pct(sim.displacement_mm, zero_mm)
+    out: dict[str, Any] = {}
+    if spec.condition == "C" and draw.stress_changes:
+        t_change_s, final_mpa = draw.stress_changes[0]
+        ramp_s = float(cfg["plant"]["load"]["change_duration_s"])
+        before, after = mx.regime_masks(t, maintain, t_change_s, ramp_s)
+        initial_mpa = draw.stress_mpa
+        # 7.5.2.3: refer each regime to the actuated length at its own stress.
+        st_before = mx.strain_stats(strain, before).adjusted(
+            mx.zero_shift_adjustment_pct(initial_mpa, final_mpa))
+        st_after = mx.strain_stats(strain, after).adjusted(mx.zero_shift_adjustment_pct(final_mpa, final_mpa))
+        low, high = (st_before, st_after) if initial_mpa < final_mpa else (st_after, st_before)
+        out |= _strain_block("", st_after)      # the regime at the actuation stress
+        out |= _strain_block("low_", low) | _strain_block("high_", high)
+        out["stress_change_t_s"] = t_change_s
+    else:
+        out |= _strain_block("", mx.strain_stats(strain, maintain))
+
+    flag, deficit, over_s = mx.unintended_actuation(maintain, sim.truth_xi_m, sim.truth_stress_mpa, wire)
+
+    power_est_w = mx.estimated_power_w(sim.duty, _ffill(sim.supply_v), _ffill(sim.resistance_ohm))
+    i_cmd = min(int(np.searchsorted(t, t_cmd, side="left")), len(t) - 1)
+    stress_cmd = float(sim.truth_stress_mpa[max(i_cmd - 1, 0)])
+    tpeak_true = wire.peak(stress_cmd)[0]
+    t_peak_obs = sim.observables.get("t_peak_c")
+    # Priming: the peak estimate in use when the command came. No priming: the T~ at the peak it
+    # detected during actuation (7.1), i.e. the last estimate before RELEASE.
+    tpeak_est = _last_finite_before(t, t_peak_obs, t_cmd if plan.priming else plan.release_at_s)
+
+    maintain_idx = np.flatnonzero(maintain)
+    maintain_start = float(t[maintain_idx[0]]) if maintain_idx.size else math.nan
+    temp_at_cmd = float(sim.truth_temp_c[max(i_cmd - 1, 0)])
+    # Preheat overshoot: the hottest the wire got while the detector caught the peak and the
+    # second after (thermal lag), against the true T_peak at the initial stress.
+    # (the first preheat only: a controller that re-probes later is judged against another sigma)
+    settle = (preheat | maintain) & (t < maintain_start + 1.0) if maintain_idx.size else preheat
+    overshoot = (
+        float(np.max(np.asarray(sim.truth_temp_c)[settle]) - wire.peak(draw.stress_mpa)[0])
+        if settle.any() else math.nan
+    )
+    tamb_meas = np.asarray(sim.tamb_c)
+    # Where the margin at the command comes from (docs/experiments.md, diagnostics): the
+    # estimator's error, and how far below its own T_peak the controller set T_ref.
+    obs = sim.observables
+    t_est_err = _mean_over(maintain, obs.get("t_est_c"), np.asarray(sim.truth_temp_c))
+    ref_below = _mean_over(maintain, obs.get("t_ref_c"), obs.get("t_peak_c"))
+    fault_reasons = [tr.reason for tr in getattr(sim, "transitions", ()) if str(tr.to_state.value) == "FAULT"]
+    out |= {
+        "t_ad_s": t_ad,
+        "t_ad_true_s": t_ad_true,
+        "unintended_actuation": flag,
+        "xi_deficit_max": deficit,
+        "unintended_s": over_s,
+        "energy_primed_j": mx.energy_j(sim.truth_power_w, maintain, period_s),
+        "energy_primed_est_j": mx.energy_j(power_est_w, maintain, period_s),
+        "energy_preheat_j": mx.energy_j(sim.truth_power_w, preheat, period_s),
+        "power_primed_mean_w": (
+            float(np.mean(np.asarray(sim.truth_power_w)[maintain])) if maintain.any() else math.nan
+        ),
+        "tpeak_est_c": tpeak_est,
+        "tpeak_true_c": tpeak_true,
+        # the wire's true distance below its peak at the command: what t_AD measures indirectly
+        "margin_at_command_c": tpeak_true - temp_at_cmd,
+        "preheat_overshoot_c": overshoot,
+        "maintain_start_s": maintain_start,
+        "maintain_s": float(np.count_nonzero(maintain) * period_s),
+        "tamb_act_c": _last_finite_before(t, tamb_meas, t_cmd + period_s),
+        "tamb_maintain_min_c": float(np.nanmin(tamb_meas[maintain])) if maintain.any() else math.nan,
+        "tamb_maintain_max_c": float(np.nanmax(tamb_meas[maintain])) if maintain.any() else math.nan,
+        "t_est_minus_true_c": t_est_err,
+        "t_ref_minus_tpeak_est_c": ref_below,
+        "zero_mm": zero_mm,
+        "faulted": bool(fault_reasons) or bool(np.any(state == "FAULT")),
+        "fault_reason": fault_reasons[0] if fault_reasons else None,
+    }
+    return out
+
+
+def spec_fields(spec: TrialSpec, draw: ScenarioDraw) -> dict[str, Any]:
+    return {
+        "controller": spec.controller,
+        "condition": spec.condition,
+        "setting": spec.setting,
+        "c_scenario": spec.c_scenario,
+        "trial": spec.trial,
+        "tamb_c": spec.tamb_c,
+        "stress_mpa": spec.stress_mpa,
+        "final_stress_mpa": spec.final_stress_mpa,
+        "seed": spec.seed,
+        "chamber_phase": draw.chamber_phase,
+        "door_openings": [list(d) for d in draw.door_openings],
+    }
+
+
+def simulate_trial(cfg: Mapping[str, Any], spec: TrialSpec) -> TrialRun:
+    from smad.control.registry import make_controller
+    from smad.sim.loop import simulate
+
+    plan = plan_for_controller(cfg, spec.controller)
+    draw = draw_scenario(cfg, spec, plan)
+    controller = make_controller(cfg, spec.controller)
+    sim = simulate(
+        cfg, controller, draw.to_scenario(), seed=spec.seed, duration_s=plan.duration_s,
+        commands=list(plan.commands),
+    )
+    metrics = spec_fields(spec, draw) | evaluate(cfg, spec, plan, draw, sim)
+    metrics["sim_seconds"] = plan.duration_s
+    return TrialRun(spec, plan, draw, sim, metrics)
+
+
+def run_trial(cfg: Mapping[str, Any], spec: TrialSpec) -> dict[str, Any]:
+    """The metrics of one trial (module-level so executors can pickle it by reference)."""
+    return simulate_trial(cfg, spec).metrics
+
+
+def jsonable(value: Any) -> Any:
+    """NaN/inf -> None and numpy scalars -> Python, recursively (strict JSON has no NaN)."""
+    if isinstance(value, dict):
+        return {k: jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+__all__ = ["TrialRun", "evaluate", "jsonable", "run_trial", "simulate_trial", "spec_fields"]
+
+
+def zero_shift_experiment(
+    cfg: Mapping[str, Any], seed: int = 0, low_mpa: float | None = None, high_mpa: float | None = None,
+    tamb_c: float | None = None, hold_s: float = 6.0, cycles: int = 3,
+) -> dict[str, Any]:
+    """Fig. 7.30: actuate fully with the no-priming controller, then swap the load between the low
+    and high stress every hold_s; the zero-strain shift is the mean plateau difference over 28.3 cm.
+
+    It measures what the 0.417 % adjustment of 7.5.2.3 stands for, on the simulated wire."""
+    from smad.control.base import Command
+    from smad.control.registry import make_controller
+    from smad.experiments.conditions import stress_settings_mpa
+    from smad.sim.loop import simulate
+    from smad.sim.scenario import Scenario
+
+    stresses = stress_settings_mpa(cfg)
+    low = stresses[0] if low_mpa is None else low_mpa
+    high = stresses[-1] if high_mpa is None else high_mpa
+    tamb = float(cfg["environment"]["chamber"]["setpoint_c"]) if tamb_c is None else tamb_c
+    t_act_s = float(cfg["trial"]["buffer_s"])
+    t_first_s = t_act_s + 8.0          # fully actuated and settled by then (the ramp takes ~3 s)
+    changes = []
+    for k in range(2 * cycles):
+        changes.append((t_first_s + k * hold_s, high if k % 2 == 0 else low))
+    end_s = t_first_s + 2 * cycles * hold_s
+    scenario = Scenario(tamb_c=tamb, stress_mpa=low, stress_changes=tuple(changes), chamber_phase=0.5)
+    sim = simulate(
+        cfg, make_controller(cfg, "no-priming"), scenario, seed=seed, duration_s=end_s + 0.5,
+        commands=[(t_act_s, Command.ACTUATE)],
+    )
+    t = np.asarray(sim.t_s)
+    d = np.asarray(sim.displacement_mm)
+    ends = [t_first_s] + [c[0] for c in changes[1:]] + [end_s]
+    plateaus = []
+    for t_end in ends:
+        sel = (t >= t_end - 2.0) & (t < t_end)
+        plateaus.append(float(np.median(d[sel])))
+    # plateau 0 and every even one are at low stress; the wire is longer (less contraction) at high
+    diffs = [abs(plateaus[i] - plateaus[i + 1]) for i in range(len(plateaus) - 1)]
+    shift_pct = 100.0 * float(np.mean(diffs)) / mx.NOMINAL_LENGTH_MM
+    return {
+        "zero_shift_pct": shift_pct,
+        "low_stress_mpa": low,
+        "high_stress_mpa": high,
+        "tamb_c": tamb,
+        "plateaus_mm": plateaus,
+        "seed": seed,
+    }

@@ -124,3 +124,18 @@ def test_fault_spec_parse(text, expected):
 def test_fault_spec_errors_name_the_input(text):
     with pytest.raises(ValueError, match=r"wire_brake|expected|not a time|need 0"):
         FaultSpec.parse(text)
+
+
+def test_sim_trial_json_reports_injected_faults():
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-m", "smad.cli", "sim", "trial", "--json", "--inject", "thermocouple_open@20.01"],
+        capture_output=True, text=True, check=True,
+    )
+    (row,) = json.loads(out.stdout)["faults"]
+    assert row["name"] == "thermocouple_open" and row["detected_as"] == "thermocouple"
+    assert row["state_after"] == "FAULT" and row["max_duty_after"] == 0.0
+    assert 0.0 < row["detected_at_s"] - row["injected_at_s"] <= 0.08 + 0.04

@@ -38,6 +38,18 @@ def _noise_table() -> np.ndarray:
     return _TABLE
 
 
+_SCALED: dict[tuple[float, ...], np.ndarray] = {}
+
+
+def _scaled_table(scale: tuple[float, float, float]) -> np.ndarray:
+    """The shared table as (sample, channel) rows times the channels' noise levels, built once."""
+    table = _SCALED.get(scale)
+    if table is None:
+        base = _noise_table()
+        table = _SCALED[scale] = base[: (len(base) // 3) * 3].reshape(-1, 3) * np.array(scale)
+    return table
+
+
 class _NoisePool:
     """Per-sample noise of one board: (V_s at the ADC, V_d at the amp input, thermocouple).
 
@@ -47,19 +59,20 @@ class _NoisePool:
     """
 
     def __init__(self, rng: np.random.Generator, scale: np.ndarray, n: int) -> None:
-        self.table = _noise_table()
-        self.scale, self.n = scale, n
+        self.table = _scaled_table(tuple(float(x) for x in scale.ravel()))
+        self.n = n
         self.rng = rng
         self.offsets = np.empty(0, dtype=np.int64)
         self.i = 0
 
     def next(self) -> np.ndarray:
+        """A (3, n) view: no copy, no arithmetic."""
         if self.i >= len(self.offsets):
-            self.offsets = self.rng.integers(0, _TABLE_SIZE - 3 * self.n, size=_NOISE_PERIODS * 4)
+            self.offsets = self.rng.integers(0, len(self.table) - self.n, size=_NOISE_PERIODS * 4)
             self.i = 0
         off = int(self.offsets[self.i])
         self.i += 1
-        return self.table[off:off + 3 * self.n].reshape(3, self.n) * self.scale
+        return self.table[off:off + self.n].T
 
 
 class FrontEndBatch:

@@ -16,10 +16,10 @@ from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from typing import Any
 
-from smad.experiments.campaign import guarded_trial, run_specs
+from smad.experiments.campaign import _chunks, guarded_chunk, run_specs
 from smad.experiments.conditions import TrialSpec, campaign_specs
 from smad.experiments.protocol import plan_for_controller
-from smad.experiments.trial import run_trial
+from smad.experiments.trial import run_trial, run_trial_chunk
 
 THESIS_CONTROLLERS = ("priming", "no-priming")
 
@@ -77,7 +77,9 @@ def _time_batch(cfg: Mapping[str, Any], batch: Sequence[TrialSpec], jobs: int) -
         list(pool.map(_warm_task, range(jobs)))
         startup = time.perf_counter() - start
         start = time.perf_counter()
-        rows = list(pool.map(guarded_trial, [run_trial] * len(batch), [cfg] * len(batch), batch))
+        chunks = _chunks(batch, jobs)
+        rows = [row for part in pool.map(guarded_chunk, [run_trial] * len(chunks), [cfg] * len(chunks), chunks)
+                for row in part]
         wall = time.perf_counter() - start
     return startup, wall, sum(1 for r in rows if "error" in r)
 
@@ -87,7 +89,7 @@ def _warm_task(_: int) -> int:
 
 
 def bench_campaign(
-    cfg: Mapping[str, Any], trials: int = 2, jobs_levels: Sequence[int] = (1, 2), pool_trials: int = 16,
+    cfg: Mapping[str, Any], trials: int = 16, jobs_levels: Sequence[int] = (1, 2), pool_trials: int = 32,
     seed: int = 0,
 ) -> dict[str, Any]:
     full = thesis_specs(cfg, seed)
@@ -98,8 +100,7 @@ def bench_campaign(
         for ctrl in THESIS_CONTROLLERS:
             specs = _spread([s for s in full if s.controller == ctrl and s.condition == "A"], trials)
             start = time.perf_counter()
-            for spec in specs:
-                run_trial(cfg, spec)
+            run_trial_chunk(cfg, specs)  # one lockstep batch, as a campaign worker runs them
             wall = time.perf_counter() - start
             sim = _sim_seconds(cfg, specs)
             per_ctrl[ctrl] = {"trials": len(specs), "sim_seconds": sim, "wall_seconds": round(wall, 3),

@@ -27,9 +27,11 @@ from tqdm import tqdm
 
 from smad.config import config_hash
 from smad.experiments.conditions import TrialSpec, stress_label
-from smad.experiments.trial import jsonable, run_trial, spec_fields
+from smad.experiments.trial import jsonable, run_trial, run_trial_chunk, spec_fields
 
 TrialFn = Callable[[Mapping[str, Any], TrialSpec], dict[str, Any]]
+# trials per lockstep batch: numpy's per-call cost is shared by the rows, up to ~16-32 rows
+CHUNK_TRIALS = 16
 
 
 def guarded_trial(trial_fn: TrialFn, cfg: Mapping[str, Any], spec: TrialSpec) -> dict[str, Any]:
@@ -47,15 +49,32 @@ def guarded_trial(trial_fn: TrialFn, cfg: Mapping[str, Any], spec: TrialSpec) ->
         return row
 
 
+def guarded_chunk(trial_fn: TrialFn, cfg: Mapping[str, Any], specs: Sequence[TrialSpec]) -> list[dict[str, Any]]:
+    """Run a chunk of trials; the default trial runs them as one lockstep batch (several times
+    faster per trial), and a chunk that fails is rerun one by one so the bad trial is isolated."""
+    if trial_fn is run_trial:
+        try:
+            return run_trial_chunk(cfg, specs)
+        except Exception:
+            pass
+    return [guarded_trial(trial_fn, cfg, spec) for spec in specs]
+
+
+def _chunks(specs: Sequence[TrialSpec], jobs: int, size: int = CHUNK_TRIALS) -> list[list[TrialSpec]]:
+    """Chunks of up to `size`, at least one per worker while there are trials to go round."""
+    n = max(1, min(size, math.ceil(len(specs) / max(jobs, 1))))
+    return [list(specs[i:i + n]) for i in range(0, len(specs), n)]
+
+
 def _progress(total: int, enabled: bool, desc: str) -> tqdm:
     return tqdm(total=total, file=sys.stderr, disable=not enabled, desc=desc, unit="trial", dynamic_ncols=True)
 
 
 def _run_serial(cfg: Mapping[str, Any], specs: Sequence[TrialSpec], trial_fn: TrialFn, bar: tqdm) -> list:
     out = []
-    for spec in specs:
-        out.append(guarded_trial(trial_fn, cfg, spec))
-        bar.update(1)
+    for chunk in _chunks(specs, 1):
+        out.extend(guarded_chunk(trial_fn, cfg, chunk))
+        bar.update(len(chunk))
     return out
 
 
@@ -64,13 +83,14 @@ def _run_pool(
 ) -> list:
     # spawn, not fork: the parent may hold threads (tqdm monitor, dask) and fork would copy locks.
     ctx = multiprocessing.get_context("spawn")
-    results: list[Any] = [None] * len(specs)
+    chunks = _chunks(specs, jobs)
+    results: list[Any] = [None] * len(chunks)
     with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
-        futures = {pool.submit(guarded_trial, trial_fn, cfg, spec): i for i, spec in enumerate(specs)}
+        futures = {pool.submit(guarded_chunk, trial_fn, cfg, chunk): i for i, chunk in enumerate(chunks)}
         for fut in cf.as_completed(futures):
             results[futures[fut]] = fut.result()
-            bar.update(1)
-    return results
+            bar.update(len(chunks[futures[fut]]))
+    return [row for rows in results for row in rows]
 
 
 def _run_dask(
@@ -88,15 +108,17 @@ def _run_dask(
     try:
         cfg_future = client.scatter(dict(cfg), broadcast=True)
         # pure=False: two identical specs are still two trials, never a cached result
+        chunks = _chunks(specs, jobs)
         futures = [
-            client.submit(guarded_trial, trial_fn, cfg_future, spec, pure=False) for spec in specs
+            client.submit(guarded_chunk, trial_fn, cfg_future, chunk, pure=False) for chunk in chunks
         ]
         index = {fut.key: i for i, fut in enumerate(futures)}
-        results: list[Any] = [None] * len(specs)
+        results: list[Any] = [None] * len(chunks)
         for fut in as_completed(futures):
-            results[index[fut.key]] = fut.result()
-            bar.update(1)
-        return results
+            i = index[fut.key]
+            results[i] = fut.result()
+            bar.update(len(chunks[i]))
+        return [row for rows in results for row in rows]
     finally:
         client.close()
         if cluster is not None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import shlex
@@ -53,6 +54,14 @@ def _trial_cmd(args: argparse.Namespace) -> int:
         return 2
     spec = single_spec(cfg, controller, args.condition, args.tamb_c, args.stress_mpa, args.seed,
                        args.final_stress_mpa)
+    if args.inject:
+        from smad.chain.faults import FaultSpec
+
+        try:
+            spec = dataclasses.replace(spec, faults=tuple(FaultSpec.parse(x) for x in args.inject))
+        except ValueError as exc:
+            print(f"smad: --inject: {exc}", file=sys.stderr)
+            return 2
     run = simulate_trial(cfg, spec)
     m = jsonable(run.metrics)
     if args.plot:
@@ -222,6 +231,9 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", metavar="FILE", default=None, help="write a Fig. 7.1-style PNG of the trial")
+    p.add_argument("--inject", action="append", default=[], metavar="NAME@T_S",
+                   help="inject a fault at T_S s (NAME@T_S..T_END heals at T_END); repeatable. The JSON "
+                   "gains 'faults': name, injected_at_s, detected_at_s, state_after, max_duty_after")
     p.set_defaults(func=_trial_cmd)
 
     c = sim.add_parser(
@@ -252,9 +264,10 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
         "one core, then batches on the process pool at each --jobs level, and project the thesis's "
         "350-trial evaluation.",
     )
-    b.add_argument("--trials", type=int, default=2, help="one-core trials per controller (default 2)")
+    b.add_argument("--trials", type=int, default=16,
+                   help="one-core trials per controller, run as one lockstep batch (default 16)")
     b.add_argument("--jobs", default="1,2", help="comma list of pool sizes to time (default 1,2)")
-    b.add_argument("--pool-trials", type=int, default=16, help="trials per pool batch (default 16)")
+    b.add_argument("--pool-trials", type=int, default=32, help="trials timed at each --jobs level (default 32)")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.set_defaults(func=_bench_campaign_cmd)

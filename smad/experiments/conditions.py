@@ -65,6 +65,7 @@ class TrialSpec:
     seed: int
     final_stress_mpa: float | None = None    # condition C: the stress after the one-time change
     trial: int = 0                       # index within its setting
+    faults: tuple[Any, ...] = ()         # smad.chain.faults.FaultSpec: injected faults (issue 7)
 
     @property
     def c_scenario(self) -> str | None:
@@ -92,7 +93,7 @@ class ScenarioDraw:
     door_openings: tuple[tuple[float, float], ...]
     stress_changes: tuple[tuple[float, float], ...]
 
-    def to_scenario(self) -> Any:
+    def to_scenario(self, faults: tuple[Any, ...] = ()) -> Any:
         from smad.sim.scenario import Scenario  # the simulator is only needed to run, not to plan
 
         return Scenario(
@@ -101,6 +102,7 @@ class ScenarioDraw:
             stress_changes=self.stress_changes,
             door_openings=self.door_openings,
             chamber_phase=self.chamber_phase,
+            faults=tuple(faults),
         )
 
 

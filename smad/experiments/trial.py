@@ -7,7 +7,7 @@ executor, which is what lets a campaign fan out over processes or a Dask cluster
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -182,20 +182,38 @@ def spec_fields(spec: TrialSpec, draw: ScenarioDraw) -> dict[str, Any]:
     }
 
 
-def simulate_trial(cfg: Mapping[str, Any], spec: TrialSpec) -> TrialRun:
+def simulate_trials(cfg: Mapping[str, Any], specs: Sequence[TrialSpec]) -> list[TrialRun]:
+    """Run trials in lockstep (one numpy batch per PWM period); each depends on its own spec only."""
     from smad.control.registry import make_controller
-    from smad.sim.loop import simulate
+    from smad.sim.fault_report import fault_outcomes
+    from smad.sim.loop import TrialInput, simulate_many
 
-    plan = plan_for_controller(cfg, spec.controller)
-    draw = draw_scenario(cfg, spec, plan)
-    controller = make_controller(cfg, spec.controller)
-    sim = simulate(
-        cfg, controller, draw.to_scenario(), seed=spec.seed, duration_s=plan.duration_s,
-        commands=list(plan.commands),
-    )
-    metrics = spec_fields(spec, draw) | evaluate(cfg, spec, plan, draw, sim)
-    metrics["sim_seconds"] = plan.duration_s
-    return TrialRun(spec, plan, draw, sim, metrics)
+    prepared = []
+    for spec in specs:
+        plan = plan_for_controller(cfg, spec.controller)
+        draw = draw_scenario(cfg, spec, plan)
+        prepared.append((spec, plan, draw, TrialInput(
+            make_controller(cfg, spec.controller), draw.to_scenario(spec.faults), spec.seed,
+            plan.duration_s, tuple(plan.commands),
+        )))
+    sims = simulate_many(cfg, [p[3] for p in prepared])
+    runs = []
+    for (spec, plan, draw, _), sim in zip(prepared, sims, strict=True):
+        metrics = spec_fields(spec, draw) | evaluate(cfg, spec, plan, draw, sim)
+        metrics["sim_seconds"] = plan.duration_s
+        if spec.faults:
+            metrics["faults"] = fault_outcomes(cfg, spec.faults, sim)
+        runs.append(TrialRun(spec, plan, draw, sim, metrics))
+    return runs
+
+
+def simulate_trial(cfg: Mapping[str, Any], spec: TrialSpec) -> TrialRun:
+    return simulate_trials(cfg, [spec])[0]
+
+
+def run_trial_chunk(cfg: Mapping[str, Any], specs: Sequence[TrialSpec]) -> list[dict[str, Any]]:
+    """The metrics of several trials, run as one lockstep batch."""
+    return [run.metrics for run in simulate_trials(cfg, specs)]
 
 
 def run_trial(cfg: Mapping[str, Any], spec: TrialSpec) -> dict[str, Any]:

@@ -88,9 +88,9 @@ class _Trial:
         self.ci = 0
         self.duty = 0.0
         self.last_sample_t_s = 0.0
-        self.cols = np.full((len(_COLUMNS), n_periods), np.nan)
+        self.rows: list[tuple[float, ...]] = []
         self.states: list[str] = []
-        self.obs: dict[str, np.ndarray] = {}
+        self.obs_rows: list[dict[str, float]] = []
         self.transitions: list[Transition] = []
         self.results: list[CommandResult] = []
         self.governor = np.zeros(n_periods, dtype=bool)
@@ -104,9 +104,13 @@ class _Trial:
         return out
 
     def result(self, period_s: float) -> SimResult:
-        cols = dict(zip(_COLUMNS, self.cols, strict=True))
+        table = np.array(self.rows, dtype=np.float64).reshape(-1, len(_COLUMNS))
+        cols = dict(zip(_COLUMNS, table.T, strict=True))
+        names = dict.fromkeys(name for row in self.obs_rows for name in row)
+        nan = np.nan
+        observables = {name: np.array([row.get(name, nan) for row in self.obs_rows]) for name in names}
         return SimResult(
-            state=self.states, observables=self.obs, transitions=self.transitions,
+            state=self.states, observables=observables, transitions=self.transitions,
             faults=list(self.pipeline.faults_seen), command_results=self.results,
             governor_active=self.governor, period_s=period_s,
             samples=np.concatenate(self.samples) if self.samples else None,
@@ -129,6 +133,7 @@ def simulate_many(
     total = max(n_periods)
     cutoff = control_cutoff_samples(cfg)
     t_control_offset = cutoff * boards.dt_s
+    n_samples = boards.samples_per_period
     state = [_Trial(cfg, t, n, keep_samples) for t, n in zip(trials, n_periods, strict=True)]
     empty = np.empty(0, dtype=SAMPLE_DTYPE)
     for k in range(total):
@@ -142,6 +147,10 @@ def simulate_many(
         blocks, truth = boards.run_period(duties)
         rows = processor.reduce(blocks[:, :cutoff])
         wire = truth.wire
+        # plain lists: indexing them per trial is far cheaper than indexing numpy arrays
+        ticks_on, tamb_true = truth.ticks_on.tolist(), truth.tamb_c.tolist()
+        temp_c, xi_m, stress_mpa = wire.temp_c.tolist(), wire.xi_m.tolist(), wire.stress_mpa.tolist()
+        strain_pct, power_w = wire.strain_pct.tolist(), wire.power_w.tolist()
         for i, s in enumerate(state):
             if k >= s.n_periods:
                 continue  # a shorter trial in the batch is done: its row idles at duty 0
@@ -156,18 +165,13 @@ def simulate_many(
                 s.last_sample_t_s = t0 + period_s  # the rest of the period arrives after the step
             out = s.pipeline.step(record, s.due(t0 + t_control_offset), health)
             s.duty = out.duty
-            s.cols[:, k] = (
-                t0, truth.ticks_on[i] / boards.samples_per_period, out.duty, record.resistance_ohm,
+            s.rows.append((
+                t0, ticks_on[i] / n_samples, out.duty, record.resistance_ohm,
                 record.supply_v, record.tamb_c, record.displacement_mm, record.samples_used,
-                wire.temp_c[i], wire.xi_m[i], wire.stress_mpa[i], wire.strain_pct[i], truth.tamb_c[i],
-                wire.power_w[i],
-            )
+                temp_c[i], xi_m[i], stress_mpa[i], strain_pct[i], tamb_true[i], power_w[i],
+            ))
             s.states.append(out.state.value)
-            for name, value in out.observables.items():
-                column = s.obs.get(name)
-                if column is None:
-                    column = s.obs[name] = np.full(s.n_periods, np.nan)
-                column[k] = value
+            s.obs_rows.append(out.observables)
             if out.transitions:
                 s.transitions.extend(out.transitions)
             if out.results:

@@ -240,3 +240,14 @@ def test_socket_floods_do_not_disturb_the_loop(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_smad_demo_primes_actuates_and_reports(tmp_path):
+    out = subprocess.run(
+        [sys.executable, "-m", "smad.cli", "demo", "--hold-s", "1", "--actuate-s", "1.5", "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    t_ad = float(out.stdout.split("t_AD = ")[1].split(" s")[0])
+    assert 0.0 < t_ad < 1.5
+    assert list(tmp_path.glob("smad-*.h5"))

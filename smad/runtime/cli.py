@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -191,6 +190,10 @@ def _wait_state(client: Any, wanted: str, timeout_s: float) -> dict[str, Any]:
     raise SystemExit(f"smad demo: state {wanted} not reached within {timeout_s:.0f} s")
 
 
+def _c(value: Any) -> str:
+    return "n/a" if value is None else f"{value:.1f} C"
+
+
 def demo(args: argparse.Namespace) -> int:
     from smad.daemon.client import Client
 
@@ -203,18 +206,18 @@ def demo(args: argparse.Namespace) -> int:
         cmd += ["--config", f]
     for s in args.sets:
         cmd += ["--set", s]
-    env = dict(os.environ, SMAD_LOG_FORMAT="json")
+    cmd += ["--set", "daemon.log_format=json"]
     log_path = workdir / "daemon.log"
     with open(log_path, "w") as log_file:
-        proc = subprocess.Popen(cmd, stdout=log_file, stderr=log_file, env=env)
+        proc = subprocess.Popen(cmd, stdout=log_file, stderr=log_file)
         try:
             _wait_for_socket(sock, proc, 20.0)
             with Client(sock, timeout_s=5.0) as c:
                 print("daemon up on the virtual board; arming (preheat to the resistance peak) ...")
                 c.request("arm")
                 st = _wait_state(c, "MAINTAIN", 30.0)
-                print(f"primed: T_peak estimate {st.get('t_peak_c'):.1f} C, holding T_ref {st.get('t_ref_c'):.1f} C "
-                      f"at T_amb {st.get('tamb_c'):.1f} C; holding for {args.hold_s:.0f} s")
+                print(f"primed: T_peak estimate {_c(st.get('t_peak_c'))}, holding T_ref {_c(st.get('t_ref_c'))} "
+                      f"at T_amb {_c(st.get('tamb_c'))}; holding for {args.hold_s:.0f} s")
                 time.sleep(args.hold_s)
                 res = c.request("actuate")
                 print(f"actuate at period {res.get('period_index')} ...")
@@ -231,7 +234,7 @@ def demo(args: argparse.Namespace) -> int:
                 proc.wait(timeout=10)
     t_ad = actuation_delay_from_recording(path)
     print(f"actuation delay t_AD = {t_ad:.2f} s (first resistance peak after the command, Fig. 7.4)")
-    print(f"recording: {path}")
+    print(f"recording: {path}  (daemon log: {log_path})")
     print(f"  smad plot {path}     # a PNG of the run in the manner of Fig. 7.1")
     return 0 if proc.returncode == 0 else 1
 

@@ -55,6 +55,11 @@ class VirtualBoard:
         self._link_cut_s = min((f.t_s for f in scenario.faults if f.name == "link_cut"), default=math.inf)
         self._stall_s = min((f.t_s for f in scenario.faults if f.name == "sample_stall"), default=math.inf)
 
+    @property
+    def chamber(self) -> Any:
+        """The emulated ambient chamber (its setpoint is a live parameter on the virtual board)."""
+        return None if self._emu is None else self._emu.ambient
+
     # ---- Board interface
     def open(self) -> BoardInfo:
         if self._emu is not None:

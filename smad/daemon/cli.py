@@ -61,7 +61,7 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
     _add(sub, "status", "show the daemon's state, measurements and loop statistics", common, _status)
     for name, help_text in SIMPLE_COMMANDS.items():
         _add(sub, name, help_text, common, _simple(name))
-    set_parser = _add(sub, "set", "change one runtime parameter, e.g. smad set controller.k_e=10",
+    set_parser = _add(sub, "set", "change one runtime parameter, e.g. smad set controller.t_buffer_c=4",
                       common, _set)
     set_parser.add_argument("assignment", metavar="KEY=VALUE", help="dotted config key and new value")
     record = group(sub, "record", "start or stop an HDF5 recording in the daemon")

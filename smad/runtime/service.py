@@ -73,10 +73,12 @@ class Runtime:
         if not self.process_settings:  # `smad run` applies them before any thread exists
             self.process_settings = apply_process_settings(self.cfg["runtime"])
         self.board_info = self.board.open()
+        # before the stream starts: its gc.collect() holds the GIL for tens of ms, which must not fall
+        # into the first periods (a serial/CAN board's samples already flow when start() returns)
+        freeze_heap(self.cfg["runtime"])
         epoch_ns = self.board.start()
         self.acq.start()
         self.loop.start(epoch_ns)
-        freeze_heap(self.cfg["runtime"])
         self._log("info", "runtime started", board=self.board_info.name,
                   controller=self.controller.name, settings=self.process_settings)
 
@@ -204,7 +206,7 @@ class Runtime:
         return {k: _num(v) for k, v in state.items()}
 
     def command(self, name: str, args: dict[str, Any]) -> dict[str, Any]:
-        self._log("info", "command", command=name, args=args)
+        # the API server logs every request (with the peer's uid/pid and the outcome)
         if name in ("arm", "actuate", "release", "fault-clear"):
             return self._control_command(name)
         if name == "set":
@@ -246,7 +248,7 @@ class Runtime:
             "supervisor.sustained_power_max_w": (0.0, 20.0, lambda v: setattr(sup, "p_sustained_w", v)),
             "supervisor.wire_temp_max_c": (50.0, 400.0, lambda v: setattr(sup, "t_max", v)),
         }
-        ambient = getattr(getattr(self.board, "_emu", None), "ambient", None)
+        ambient = getattr(self.board, "chamber", None)
         if ambient is not None:  # the virtual board's chamber: handy for demos and tests
             setters["environment.chamber.setpoint_c"] = (-30.0, 40.0, lambda v: setattr(ambient, "setpoint_c", v))
         return setters

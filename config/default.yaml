@@ -202,8 +202,11 @@ board:
 # ---------------------------------------------------------------- the mock board process (smad mockboard)
 mockboard:
   seed: 0                      # plant/chain noise seed (the mock board's board.virtual.seed)
-  max_sample_rate_hz: 50000    # advertised in HELLO
+  nice: -10                    # it stands for hardware: it must not starve behind batch jobs (needs CAP_SYS_NICE)
+  gil_switch_interval_us: 250.0  # its timer thread gets the GIL this soon from the receive/transmit threads
+  max_sample_rate_hz: 62500    # advertised in HELLO (62500: the fastest rate whose period is a whole µs in u16)
   clock_offset_us: 0           # board clock at start-up (set near 4294967295 to exercise the 32-bit wrap)
+  clock_ppm: 0.0               # the board's crystal error against the host clock (a real one: +-20..50)
   serial_tx_buffer_bytes: 16384  # the board's UART TX FIFO: a batch that does not fit is dropped whole
   can_tx_queue_ms: 10.0        # CAN TX FIFO, as bus time: a block that would wait longer is dropped whole
   can_model_bitrate: true      # limit the stream to board.can.bitrate (worst-case frame length, 5.4)

@@ -20,6 +20,9 @@ REGISTRARS: tuple[str, ...] = (
     "smad.daemon.cli",
     "smad.runtime.recording_cli",
     "smad.runtime.cli",
+    "smad.identify.cli",
+    "smad.board.mock_cli",
+    "smad.board.link_bench",
 )
 
 EPILOG = """\

@@ -83,3 +83,11 @@ def test_cli_config_show_json_and_error_exit():
     )
     assert bad.returncode == 2
     assert "chain.supply" in bad.stderr
+
+
+@pytest.mark.parametrize("profile", ["serial.yaml", "can.yaml", "sim.yaml"])
+def test_bench_profiles_load(profile):
+    from smad.config import DEFAULT_PATH
+
+    cfg = load_config([DEFAULT_PATH.parent / profile])
+    assert cfg["board"]["backend"] in {"virtual", "serial", "can"}

@@ -1,0 +1,265 @@
+"""`smad bench link`: the highest sample rate a transport sustains without loss, and the host's CPU cost.
+
+For each rate of a ladder (only rates that divide 10^6 and are a multiple of rates.pwm_hz), a fresh
+`smad mockboard` process streams to the host backend (SerialBoard over a pty, CanBoard over the CAN
+bus of board.can.*) for --seconds; the host keeps the board armed with a duty-0 SET_DUTY each period,
+as the daemon's control loop does, and drains read() as the acquisition thread does. A step is lossless
+when no sample is missing from the sequence, the board dropped none (ERROR_COUNTERS) and read()'s queue
+never overflowed. The ladder stops at the first lossy step.
+
+Host CPU per 1000 samples = CPU time of this process (reader thread + consumer + duty thread) / samples
+× 1000; the mock board's own CPU (it stands for hardware) is reported apart, from /proc.
+Serial batches: board.serial.batch_samples (0 = auto: ≤ 5 ms, aligned with the control cut-off).
+On CAN the mock models a classic bus at board.can.bitrate (mockboard.can_model_bitrate), so the limit
+there is the bus: 14 frames of ≤ 135 bits per 16 samples ≈ 8.4 kHz at 1 Mbit/s.
+
+MockProcess is also what the end-to-end tests use to run the mock board.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import queue
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager, suppress
+from typing import Any
+
+import numpy as np
+
+from smad.cli import config_from_args, group
+from smad.config import parse_set, with_overrides
+
+LADDER_HZ = (5000, 6250, 8000, 10000, 12500, 20000, 25000, 40000, 50000, 62500)
+GOAL_SERIAL_HZ = 20000
+
+
+def free_udp_port() -> int:
+    """A UDP port nobody uses right now, so concurrent runs never share a multicast bus."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _die_with_parent() -> None:
+    """In the child: SIGTERM when the parent dies, so a crashed test leaves no mock board behind."""
+    import ctypes
+    import signal
+
+    pr_set_pdeathsig = 1
+    with suppress(OSError, AttributeError):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(pr_set_pdeathsig, int(signal.SIGTERM))
+
+
+class MockProcess:
+    """A `smad mockboard` subprocess: its address line and its JSON events, read by a thread."""
+
+    def __init__(self, transport: str, sets: Sequence[str] = (), extra: Sequence[str] = (),
+                 config_files: Sequence[str] = (), stderr: Any = None) -> None:
+        cmd = [sys.executable, "-m", "smad.cli", "mockboard", "--transport", transport]
+        for f in config_files:
+            cmd += ["--config", f]
+        for s in sets:
+            cmd += ["--set", s]
+        cmd += list(extra)
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=stderr, text=True, bufsize=1,
+                                     preexec_fn=_die_with_parent if sys.platform == "linux" else None)
+        assert self.proc.stdout is not None
+        first = self.proc.stdout.readline().strip()
+        if not first:
+            self.proc.wait(timeout=10)
+            raise RuntimeError(f"smad mockboard exited (code {self.proc.returncode}) before saying where it is")
+        self.address_line = first
+        self.path = first.split(": ", 1)[1] if first.startswith("serial: ") else ""
+        self.events: list[dict[str, Any]] = []
+        self._new: queue.Queue[dict[str, Any]] = queue.Queue()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            try:
+                ev = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            self.events.append(ev)
+            self._new.put(ev)
+
+    def wait_event(self, kind: str, timeout_s: float, **match: Any) -> dict[str, Any]:
+        """The first event of this kind (and fields) seen so far or within timeout_s."""
+        end = time.monotonic() + timeout_s
+        while True:
+            for ev in list(self.events):
+                if ev.get("event") == kind and all(ev.get(k) == v for k, v in match.items()):
+                    return ev
+            left = end - time.monotonic()
+            if left <= 0:
+                raise TimeoutError(f"no {kind} event {match} within {timeout_s} s; events: {self.events[-5:]}")
+            with suppress(queue.Empty):
+                self._new.get(timeout=min(left, 0.1))
+
+    def cpu_s(self) -> float:
+        """User + system CPU of the mock board so far (Linux /proc; NaN elsewhere)."""
+        try:
+            with open(f"/proc/{self.proc.pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        except (OSError, IndexError, ValueError):
+            return float("nan")
+
+    def __enter__(self) -> MockProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def stop(self, timeout_s: float = 10.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._reader.join(timeout=2.0)
+        return self.proc.returncode
+
+
+@contextmanager
+def mock_board(transport: str, sets: Sequence[str] = (), extra: Sequence[str] = (),
+               config_files: Sequence[str] = ()) -> Iterator[MockProcess]:
+    mp = MockProcess(transport, sets, extra, config_files)
+    try:
+        yield mp
+    finally:
+        mp.stop()
+
+
+def host_sets(transport: str, mp: MockProcess, sets: Sequence[str]) -> list[str]:
+    """The --set items that point the host at this mock board (same CAN bus settings as the board)."""
+    if transport == "serial":
+        return [*sets, f"board.serial.port={mp.path}"]
+    return list(sets)
+
+
+def _duty_keeper(board: Any, epoch_ns: int, period_ns: int, stop: threading.Event) -> None:
+    """SET_DUTY(k+1, 0) once per period, mid-period, like the daemon's control loop at rest."""
+    k = max(0, (time.monotonic_ns() - epoch_ns) // period_ns)
+    while not stop.is_set():
+        t = epoch_ns + k * period_ns + period_ns // 2
+        delay = (t - time.monotonic_ns()) * 1e-9
+        if delay > 0 and stop.wait(delay):
+            return
+        board.set_duty(k + 1, 0.0)
+        k = max(k + 1, (time.monotonic_ns() - epoch_ns) // period_ns)
+
+
+def run_step(cfg: Mapping[str, Any], transport: str, sample_hz: int, seconds: float,
+             base_sets: Sequence[str], config_files: Sequence[str]) -> dict[str, Any]:
+    from smad.board.can import CanBoard
+    from smad.board.serial import SerialBoard
+
+    sets = [*base_sets, f"rates.sample_hz={sample_hz}"]
+    if transport == "can":
+        sets.append(f"board.can.udp_port={free_udp_port()}")
+    with mock_board(transport, sets, config_files=config_files) as mp:
+        step_cfg = with_overrides(cfg, dict(parse_set(s) for s in host_sets(transport, mp, sets)))
+        board = SerialBoard(step_cfg) if transport == "serial" else CanBoard(step_cfg)
+        batch = board.link.block_samples
+        board.open()
+        stop = threading.Event()
+        try:
+            epoch = board.start()
+            period_ns = round(1e9 / cfg["rates"]["pwm_hz"])
+            keeper = threading.Thread(target=_duty_keeper, args=(board, epoch, period_ns, stop), daemon=True)
+            keeper.start()
+            cpu0, mock0 = time.process_time(), mp.cpu_s()
+            t_end = time.monotonic() + seconds
+            samples = lost = 0
+            expected = 0
+            while time.monotonic() < t_end:
+                b = board.read(0.05)
+                if b.size == 0:
+                    continue
+                seq = b["seq"].astype(np.int64)
+                first = int(seq[0])
+                if first > expected:
+                    lost += first - expected
+                steps = np.diff(seq)
+                lost += int(np.sum(steps[steps > 1] - 1))
+                expected = max(expected, int(seq[-1]) + 1)
+                samples += b.size
+            cpu_s = time.process_time() - cpu0
+            mock_cpu_s = mp.cpu_s() - mock0
+            time.sleep(1.1)   # one more ERROR_COUNTERS report (1 Hz) covers the whole step
+            st = board.status()
+        finally:
+            stop.set()
+            board.close()
+    c = st.counters
+    board_dropped = int(c.get("board_dropped_samples", 0))
+    ok = samples > 0 and lost == 0 and board_dropped == 0 and c.get("queue_full", 0) == 0
+    return {
+        "sample_hz": sample_hz, "seconds": seconds, "samples": samples, "lost": lost,
+        "board_dropped": board_dropped, "dropped_frames": int(c.get("dropped_frames", 0)),
+        "queue_full": int(c.get("queue_full", 0)), "batch_samples": batch,
+        "cpu_ms_per_1000_samples": round(1000.0 * 1000.0 * cpu_s / max(samples, 1), 3),
+        "host_cpu_pct": round(100.0 * cpu_s / seconds, 1),
+        "mock_board_cpu_pct": round(100.0 * mock_cpu_s / seconds, 1),
+        "lossless": ok,
+    }
+
+
+def bench_link(args: argparse.Namespace) -> int:
+    cfg = config_from_args(args)
+    pwm = cfg["rates"]["pwm_hz"]
+    ladder = [r for r in (args.rates or LADDER_HZ) if 1_000_000 % r == 0 and r % pwm == 0
+              and r <= cfg["mockboard"]["max_sample_rate_hz"]]
+    if not ladder:
+        raise SystemExit("smad bench link: no usable rate in the ladder")
+    steps: list[dict[str, Any]] = []
+    for rate in ladder:
+        step = run_step(cfg, args.transport, rate, args.seconds, args.sets, args.config)
+        steps.append(step)
+        if not args.json:
+            print(json.dumps(step), file=sys.stderr)
+        if not step["lossless"]:
+            break
+    good = [s for s in steps if s["lossless"]]
+    best = good[-1] if good else None
+    result: dict[str, Any] = {
+        "transport": args.transport,
+        "max_lossless_sample_hz": best["sample_hz"] if best else 0,
+        "cpu_ms_per_1000_samples": best["cpu_ms_per_1000_samples"] if best else None,
+        "cpu_ms_per_1000_samples_at_5khz": next(
+            (s["cpu_ms_per_1000_samples"] for s in steps if s["sample_hz"] == 5000), None),
+        "limited_by": ("loss at " + str(steps[-1]["sample_hz"]) + " Hz") if not steps[-1]["lossless"]
+        else "end of ladder",
+        "steps": steps,
+    }
+    if args.transport == "serial":
+        result["goal_sample_hz"] = GOAL_SERIAL_HZ
+    print(json.dumps(result) if args.json else json.dumps(result, indent=2))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
+    bench = group(sub, "bench", "benchmarks: print figures, never pass/fail")
+    b = bench.add_parser(
+        "link", parents=[common], help="highest lossless sample rate over a pty / CAN, host CPU per 1000 samples",
+        description="Step the sample rate up, with a fresh mock board per step, until samples are lost; "
+        "print the highest lossless rate and the host's CPU time per 1000 samples.",
+    )
+    b.add_argument("--transport", choices=["serial", "can"], required=True)
+    b.add_argument("--seconds", type=float, default=5.0, help="duration of each step")
+    b.add_argument("--rates", type=int, nargs="+", metavar="HZ",
+                   help=f"ladder (default {' '.join(map(str, LADDER_HZ))})")
+    b.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    b.set_defaults(func=bench_link)

@@ -1,0 +1,469 @@
+"""The mock board: the board side of protocol v1 around the emulated plant + chain, on the wall clock.
+
+`smad mockboard` runs this in its own process, so the daemon talks to it through a real pty or CAN bus
+exactly as to hardware. The plant and the analogue chain are smad.sim.board.EmulatedBoard (the one the
+virtual backend and the simulations use); this module adds only what firmware would: the state machine
+of PROTOCOL.md 2.2-2.8 (IDLE / ARMED / FAILSAFE, the duty window, the link watchdog, REARM tokens,
+CONFIGURE), one timer for samples and PWM, the sample batches / CAN blocks, STATUS, FAULT,
+ERROR_COUNTERS and HELLO.
+
+Timing, like VirtualBoard._run: period j of the current stream starts at epoch + j·T on the host's
+monotonic clock (the same clock the daemon reads: both processes run on this machine, which is what
+the end-to-end tests use to check the daemon's epoch estimate). The plant runs one period at the period
+start with the duty applied there; samples leave in batches (serial: CONFIGURE.batch_samples, CAN:
+blocks of 16, which straddle periods) at the moment their last sample is converted.
+
+A fail-safe latched in mid-period (FAILSAFE_REQ) turns the gate off within one PWM tick: the plant
+state is snapshot before every period that has the gate on, and on a latch the period is re-run from
+the snapshot with the ON window ending at the next tick boundary; the samples already sent are the same
+in both runs (the plant and the noise are causal), the rest are replaced.
+
+Plant time starts at the first accepted CONFIGURE (sample rate and PWM come from it) and runs on across
+later CONFIGUREs: the wire does not reset because a host reconnects. Fault times (--inject NAME@T_S,
+--cut-at-s) are plant seconds. The daemon's period 0 is a later plant period (it is reported in the
+`stream_start` event).
+
+Events are one JSON object per line through `emit` (stdout in `smad mockboard`): stream_start, state,
+link, configure, exit.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from smad.board.protocol.messages import (
+    PROTOCOL_VERSION,
+    Ack,
+    AckResult,
+    BoardState,
+    Capability,
+    Channel,
+    Configure,
+    ControlMessage,
+    ErrorCounters,
+    FailsafeRequest,
+    Fault,
+    FaultReason,
+    Heartbeat,
+    Hello,
+    HelloRequest,
+    MsgType,
+    Rearm,
+    SampleBatch,
+    SetDuty,
+    Status,
+    wire16,
+)
+from smad.chain import frontend
+from smad.config import with_overrides
+from smad.sim.board import EmulatedBoard
+from smad.sim.scenario import Scenario
+
+FW_MAJOR, FW_MINOR = 0, 1
+MAX_BATCH_SAMPLES = 255
+CAN_BLOCK_SAMPLES = 16
+_M16 = 0xFFFF
+
+
+class BoardLink(Protocol):
+    description: str
+    dropped_samples: int
+    crc_errors: int
+    framing_errors: int
+
+    def start(self, sink: Callable[[ControlMessage], None]) -> None: ...
+
+    def send_control(self, msg: ControlMessage, t_ns: int | None = None) -> None: ...
+
+    def send_samples(self, batch: SampleBatch, t_ns: int) -> None: ...
+
+    def poll(self) -> bool: ...
+
+    def close(self) -> None: ...
+
+
+@dataclass
+class _Stream:
+    """One CONFIGURE's sample stream: seq from 0, period 0 at epoch_ns."""
+
+    cfg: Configure
+    epoch_ns: int
+    t_start_us: int           # board clock at period 0 (the board's own, free-running µs)
+    n: int                    # samples per PWM period
+    batch: int                # samples per batch / block
+    sample_ns: float          # host ns per sample (the board's crystal may be off: mockboard.clock_ppm)
+    period_us: int            # board µs per sample (what t_us counts)
+    next_period: int = 0      # the next period whose start is due
+    next_send: int = 0        # first seq not sent yet
+    computed: int = 0         # seq up to which samples exist
+    pending: np.ndarray | None = None   # computed, unsent samples (seq next_send .. computed-1)
+    # the last computed period, for a mid-period gate cut
+    last_period: int = -1
+    last_on: int = 0          # its ON samples
+    snapshot: EmulatedBoard | None = None
+
+    @property
+    def period_ns(self) -> float:
+        return self.n * self.sample_ns
+
+
+def _sleep_until(t_ns: int, wake: threading.Event) -> bool:
+    """Sleep to t_ns; True if woken early (something changed: re-plan)."""
+    delay = (t_ns - time.monotonic_ns()) * 1e-9
+    if delay <= 0:
+        return False
+    return wake.wait(delay)
+
+
+class MockBoard:
+    def __init__(
+        self,
+        cfg: Mapping[str, Any],
+        scenario: Scenario,
+        link: BoardLink,
+        capability: Capability,
+        emit: Callable[[dict[str, Any]], None],
+        *,
+        cut_at_s: float = -1.0,
+        cut_for_s: float = -1.0,
+        link_faults: Any = None,
+    ) -> None:
+        self.cfg = cfg
+        mock = cfg["mockboard"]
+        self.seed: int = mock["seed"]
+        self.max_rate: int = mock["max_sample_rate_hz"]
+        # transport faults act here, in the link; the emulated electronics get the electrical ones
+        self.scenario = dataclasses.replace(
+            scenario, faults=tuple(f for f in scenario.faults if f.name not in ("link_cut", "sample_stall")))
+        transport = [f for f in scenario.faults if f.name in ("link_cut", "sample_stall")]
+        self.cut_at_s = min([cut_at_s if cut_at_s >= 0 else math.inf]
+                            + [f.t_s for f in transport if f.name == "link_cut"])
+        self.cut_for_s = cut_for_s
+        self.stall_at_s = min((f.t_s for f in transport if f.name == "sample_stall"), default=math.inf)
+        self.link = link
+        self.link_faults = link_faults
+        self.capability = capability | Capability.ENCODER | Capability.THERMOCOUPLE
+        self.emit = emit
+        self._t0_ns = time.monotonic_ns()
+        self._clock_offset_us: int = mock["clock_offset_us"]
+        self._clock_rate = 1.0 + mock["clock_ppm"] * 1e-6   # board seconds per host second
+        self._lock = threading.RLock()
+        self._wake = threading.Event()
+        self.state = BoardState.IDLE
+        self.fault_reason = FaultReason.NONE
+        self.failsafe_count = 0
+        self.stream: _Stream | None = None
+        self.period = -1              # the current period of the stream (its start has passed)
+        self._duties: dict[int, int] = {}
+        self._last_live = 0
+        self._host_version = PROTOCOL_VERSION
+        self.stale_duty = 0
+        self.emu: EmulatedBoard | None = None
+        self._emu_rates: tuple[int, int] = (0, 0)
+        self._cut_seq: int | None = None   # a latch in mid-period: gate off from this seq
+        self.last_on_period = -1
+        self.periods_run = 0
+        self.late_max_ns = 0          # how late the timer started a period (this process's scheduling)
+        self.late_periods = 0         # ... more than 5 ms late
+        self._cut_active = False
+        self._stop = threading.Event()
+
+    # ------------------------------------------------------------------ clock
+    def board_us(self, t_ns: int) -> int:
+        return int((t_ns - self._t0_ns) * self._clock_rate) // 1000 + self._clock_offset_us
+
+    def plant_t_s(self) -> float:
+        return self.emu.t_s if self.emu is not None else 0.0
+
+    # ------------------------------------------------------------------ lifecycle
+    def run(self) -> None:
+        """The board timer, in the calling thread, until stop()."""
+        self.link.start(self.on_message)
+        with self._lock:
+            self._send(self._hello())   # unsolicited after reset (PROTOCOL.md 2.2)
+        try:
+            self._pace()
+        finally:
+            with self._lock:
+                self.stream = None   # outputs off: nothing runs any more
+            self.emit({"event": "exit", "state": self.state.name, "failsafe_count": self.failsafe_count,
+                       "periods": self.periods_run, "last_on_period": self.last_on_period,
+                       "dropped_samples": self.link.dropped_samples, "stale_duty": self.stale_duty,
+                       "crc_errors": self.link.crc_errors, "framing_errors": self.link.framing_errors,
+                       "late_max_ms": round(self.late_max_ns * 1e-6, 2), "late_periods": self.late_periods,
+                       "tx_errors": getattr(self.link, "tx_errors", 0)})
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._wake.set()
+
+    # ------------------------------------------------------------------ host → board
+    def on_message(self, msg: ControlMessage) -> None:
+        with self._lock:
+            if isinstance(msg, SetDuty):
+                self._on_set_duty(msg)
+            elif isinstance(msg, Heartbeat):
+                if self.state is BoardState.ARMED and self.stream is not None and (
+                    (wire16(self.period) - msg.period_index) & _M16) < self.stream.cfg.max_stale_periods:
+                    self._last_live = self.period
+            elif isinstance(msg, Configure):
+                self._on_configure(msg)
+            elif isinstance(msg, Rearm):
+                self._on_rearm(msg)
+            elif isinstance(msg, FailsafeRequest):
+                self._latch(FaultReason.HOST_REQUEST, msg.reason_code)
+                self._send(Ack(MsgType.FAILSAFE_REQ, AckResult.OK))
+            elif isinstance(msg, HelloRequest):
+                self._host_version = msg.host_protocol_version
+                self._send(self._hello())
+                self._send(self._error_counters())
+            # board → host types from a confused host are ignored
+
+    def _on_set_duty(self, msg: SetDuty) -> None:
+        s = self.stream
+        if self.state is not BoardState.ARMED or s is None:
+            self._send(Ack(MsgType.SET_DUTY, AckResult.BAD_STATE))
+            return
+        if msg.duty_ticks > s.cfg.pwm_ticks:
+            self._send(Ack(MsgType.SET_DUTY, AckResult.BAD_VALUE))
+            return
+        d = (msg.period_index - wire16(self.period)) & _M16
+        if d in (1, 2):
+            self._duties[self.period + d] = msg.duty_ticks
+            self._last_live = self.period
+        elif d == 0 or d >= 0x8000:
+            self._send(Ack(MsgType.SET_DUTY, AckResult.LATE))
+        else:
+            self._send(Ack(MsgType.SET_DUTY, AckResult.OUT_OF_WINDOW))
+
+    def _on_rearm(self, msg: Rearm) -> None:
+        if self.state is BoardState.ARMED or self.stream is None:
+            self._send(Ack(MsgType.REARM, AckResult.BAD_STATE))
+            return
+        if msg.failsafe_count != wire16(self.failsafe_count):
+            self._send(Ack(MsgType.REARM, AckResult.STALE_TOKEN))
+            return
+        before = self.state
+        self.state = BoardState.ARMED
+        self.fault_reason = FaultReason.NONE
+        self._duties.clear()
+        self._last_live = self.period   # liveness counts from now; duty 0 until a fresh SET_DUTY
+        self._send(Ack(MsgType.REARM, AckResult.OK))
+        self._event_state(before, "rearm")
+
+    def _on_configure(self, msg: Configure) -> None:
+        if self.state is BoardState.ARMED:
+            self._send(Ack(MsgType.CONFIGURE, AckResult.BAD_STATE))
+            return
+        if self._host_version != PROTOCOL_VERSION:
+            self._send(Ack(MsgType.CONFIGURE, AckResult.VERSION_MISMATCH))
+            return
+        if msg.problems(self.max_rate, MAX_BATCH_SAMPLES):
+            self._send(Ack(MsgType.CONFIGURE, AckResult.BAD_VALUE))
+            return
+        self._cut_seq = None
+        if int(msg.channels) == 0:
+            self.stream = None
+            self._send(Ack(MsgType.CONFIGURE, AckResult.OK))
+            self.emit({"event": "configure", "streaming": False, "state": self.state.name})
+            self._wake.set()
+            return
+        rates = (msg.sample_rate_hz, msg.pwm_freq_hz)
+        if self.emu is None or rates != self._emu_rates:
+            # the plant starts (or, at a new rate, restarts) here; the board itself applies no dither
+            emu_cfg = with_overrides(self.cfg, {"rates.sample_hz": rates[0], "rates.pwm_hz": rates[1],
+                                                "rates.dither": False})
+            self.emu = EmulatedBoard(emu_cfg, self.scenario, self.seed)
+            self._emu_rates = rates
+        self._send(Ack(MsgType.CONFIGURE, AckResult.OK))
+        now = time.monotonic_ns()
+        t_start_us = self.board_us(now) + 1
+        epoch = self._t0_ns + round((t_start_us - self._clock_offset_us) * 1000 / self._clock_rate)
+        n = msg.sample_rate_hz // msg.pwm_freq_hz
+        batch = CAN_BLOCK_SAMPLES if Capability.CAN_CLASSIC in self.capability else msg.batch_samples
+        self.stream = _Stream(msg, epoch, t_start_us, n, batch, msg.sample_period_us * 1000 / self._clock_rate,
+                              msg.sample_period_us)
+        self.period = 0
+        self._duties.clear()
+        self.emit({"event": "stream_start", "epoch_ns": epoch, "t_start_us": t_start_us & 0xFFFFFFFF,
+                   "sample_hz": msg.sample_rate_hz, "plant_period": self.emu.period_index,
+                   "plant_t_s": self.emu.t_s, "state": self.state.name})
+        self._wake.set()
+
+    # ------------------------------------------------------------------ fail-safe
+    def _latch(self, reason: FaultReason, detail: int) -> None:
+        before = self.state
+        self.state = BoardState.FAILSAFE
+        self.fault_reason = reason
+        self._duties.clear()
+        self.failsafe_count += 1
+        s = self.stream
+        if s is not None:
+            # gate off now: the pacer re-runs the rest of this period with the ON window cut here
+            self._cut_seq = max(0, math.ceil((time.monotonic_ns() - s.epoch_ns) / s.sample_ns))
+        self._send(Fault(reason, before, wire16(max(self.period, 0)), wire16(self.failsafe_count), detail & _M16))
+        self._event_state(before, reason.name)
+        self._wake.set()
+
+    def _event_state(self, before: BoardState, why: str) -> None:
+        self.emit({"event": "state", "from": before.name, "to": self.state.name, "reason": why,
+                   "period": self.period, "plant_t_s": round(self.plant_t_s(), 4),
+                   "failsafe_count": self.failsafe_count, "last_on_period": self.last_on_period,
+                   "t_ns": time.monotonic_ns()})
+
+    # ------------------------------------------------------------------ board → host
+    def _send(self, msg: ControlMessage, t_ns: int | None = None) -> None:
+        """t_ns: the board time this message belongs to (STATUS: its period start); None: a reply, now."""
+        self.link.send_control(msg, t_ns)
+
+    def _hello(self) -> Hello:
+        return Hello(PROTOCOL_VERSION, FW_MAJOR, FW_MINOR, MAX_BATCH_SAMPLES, self.capability, self.max_rate)
+
+    def _error_counters(self) -> ErrorCounters:
+        return ErrorCounters(self.link.crc_errors & _M16, self.link.framing_errors & _M16,
+                             self.link.dropped_samples & _M16, self.stale_duty & _M16)
+
+    # ------------------------------------------------------------------ the timer
+    def _pace(self) -> None:
+        while not self._stop.is_set():
+            with self._lock:
+                s = self.stream
+                self._wake.clear()
+            if s is None:
+                self._wake.wait(0.05)
+                continue
+            t_period = s.epoch_ns + round(s.next_period * s.period_ns)
+            end = s.next_send + s.batch
+            t_batch = s.epoch_ns + (end - 1) * s.sample_ns if end <= s.computed else math.inf
+            if t_period <= t_batch:
+                if _sleep_until(t_period, self._wake):
+                    continue
+                self._period_start(s)
+            else:
+                if _sleep_until(int(t_batch), self._wake):
+                    continue
+                self._send_batch(s)
+
+    def _period_start(self, s: _Stream) -> None:
+        late_ns = time.monotonic_ns() - (s.epoch_ns + round(s.next_period * s.period_ns))
+        self.late_max_ns = max(self.late_max_ns, late_ns)
+        if late_ns > 5_000_000:
+            self.late_periods += 1
+        # duties that arrived while this process was not scheduled are in time: take them in first
+        # (never while holding self._lock: the receive side takes it to apply them)
+        self.link.poll()
+        with self._lock:
+            if self.stream is not s:
+                return
+            if self._cut_seq is not None:   # a latch late in the last period, after its last batch went
+                self._apply_cut(s)
+            emu = self.emu
+            assert emu is not None
+            j = s.next_period
+            self.period = j
+            n_stale = s.cfg.max_stale_periods
+            # PROTOCOL.md 2.3, in order: 1 watchdog, 2 duty, 3 discard, 4 STATUS
+            if self.state is BoardState.ARMED and self._last_live < j - n_stale:
+                self._latch(FaultReason.LINK_TIMEOUT, n_stale)
+            ticks = 0
+            if self.state is BoardState.ARMED:
+                got = self._duties.get(j)
+                if got is None:
+                    self.stale_duty += 1
+                else:
+                    ticks = got
+            for p in [p for p in self._duties if p <= j]:
+                del self._duties[p]
+            t_j = s.epoch_ns + round(j * s.period_ns)
+            self._send(Status(self.state, self.fault_reason if self.state is BoardState.FAILSAFE
+                              else FaultReason.NONE, wire16(j), ticks, wire16(self.failsafe_count)), t_j)
+            if j > 0 and j % s.cfg.pwm_freq_hz == 0:
+                self._send(self._error_counters(), t_j)
+            self._update_link_cut(emu.t_s)
+            on = ticks * s.n // s.cfg.pwm_ticks
+        snapshot = copy.deepcopy(emu, _shared_memo()) if on > 0 else None
+        block = self._run_plant(emu, on, j, s)
+        with self._lock:
+            if self.stream is not s:
+                return
+            s.pending = block if s.pending is None or s.pending.size == 0 else np.concatenate((s.pending, block))
+            s.computed = (j + 1) * s.n
+            s.next_period = j + 1
+            s.last_period, s.last_on, s.snapshot = j, on, snapshot
+            if on:
+                self.last_on_period = j
+            self.periods_run += 1
+            if self._cut_seq is not None:   # latched while the plant ran
+                self._apply_cut(s)
+
+    def _run_plant(self, emu: EmulatedBoard, on: int, j: int, s: _Stream) -> np.ndarray:
+        # the emulated PWM (dither off) gives exactly `on` ON samples for on + 0.5
+        block, _truth = emu.run_period((on + 0.5) / s.n if on else 0.0)
+        block = block.copy()
+        seq = np.arange(j * s.n, (j + 1) * s.n, dtype=np.uint64)
+        block["seq"] = seq
+        block["t_us"] = np.uint64(s.t_start_us) + seq * np.uint64(s.period_us)
+        ch = s.cfg.channels
+        for flag, name in ((Channel.VD, "vd_code"), (Channel.VS, "vs_code"), (Channel.TAMB, "tamb_code"),
+                           (Channel.ENC, "enc_count")):
+            if flag not in ch:
+                block[name] = 0
+        return block
+
+    def _apply_cut(self, s: _Stream) -> None:
+        """Gate off from self._cut_seq in the last computed period (holds the lock)."""
+        cut, self._cut_seq = self._cut_seq, None
+        p0 = s.last_period * s.n
+        if cut is None or s.snapshot is None or s.last_on <= cut - p0 or s.pending is None:
+            return
+        tick = s.n / s.cfg.pwm_ticks
+        on_new = min(s.last_on, math.ceil(math.ceil(max(cut - p0, 0) / tick) * tick))
+        emu = s.snapshot
+        s.snapshot = None
+        self.emu = emu
+        block = self._run_plant(emu, on_new, s.last_period, s)
+        keep = max(0, p0 - s.next_send)          # older samples in pending, before this period
+        first = max(s.next_send, p0)
+        s.pending = np.concatenate((s.pending[:keep], block[first - p0:]))
+        s.last_on = on_new
+        if on_new == 0 and self.last_on_period == s.last_period:
+            self.last_on_period = s.last_period - 1
+
+    def _send_batch(self, s: _Stream) -> None:
+        with self._lock:
+            if self.stream is not s or s.pending is None:
+                return
+            if self._cut_seq is not None:
+                self._apply_cut(s)
+            chunk = s.pending[: s.batch]
+            s.pending = s.pending[s.batch:]
+            s.next_send += s.batch
+            if self.emu is not None and self.emu.t_s - self.emu.period_s >= self.stall_at_s:
+                return   # sample_stall: the PWM runs on, the samples stop
+            # t_ns: when the batch's last sample was converted (the mock itself may run a little late)
+            t_ns = s.epoch_ns + round((s.next_send - 1) * s.sample_ns)
+            self.link.send_samples(SampleBatch(chunk, s.cfg.sample_period_us), t_ns)
+
+    def _update_link_cut(self, plant_t_s: float) -> None:
+        cut = plant_t_s >= self.cut_at_s and (self.cut_for_s < 0 or plant_t_s < self.cut_at_s + self.cut_for_s)
+        if cut != self._cut_active:
+            self._cut_active = cut
+            if self.link_faults is not None:
+                self.link_faults.cut = cut
+            self.emit({"event": "link", "cut": cut, "period": self.period, "plant_t_s": round(plant_t_s, 4),
+                       "t_ns": time.monotonic_ns()})
+
+
+def _shared_memo() -> dict[int, Any]:
+    """deepcopy memo that shares the chain's 8 MB read-only noise table instead of copying it."""
+    table = getattr(frontend, "_TABLE", None)
+    return {} if table is None else {id(table): table}

@@ -1,0 +1,158 @@
+"""`smad mockboard`: the emulated board as a separate process, speaking protocol v1 over a pty or CAN."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import signal
+import sys
+import threading
+from collections.abc import Callable, Mapping
+from typing import Any
+
+from smad.chain.faults import FAULT_NAMES, FaultSpec
+from smad.cli import config_from_args
+from smad.config import ConfigError, with_overrides
+
+EPILOG = """\
+The first line on stdout says where the board is, e.g.
+  serial: /dev/pts/7            ->  smad run --backend serial --set board.serial.port=/dev/pts/7
+  can: CAN udp_multicast channel 239.74.163.2 port 43113
+                                ->  smad run --backend can (with the same board.can.* settings)
+then one JSON object per line: stream_start, state (fail-safe transitions), link (cut/restored),
+configure, exit. The board runs until SIGTERM/SIGINT (or --seconds).
+
+CAN without a CAN interface: --set board.can.interface=udp_multicast --set board.can.channel=239.74.163.2
+(the group is joined on 127.0.0.1 only; give both processes the same board.can.udp_port).
+
+Electrical faults (plant seconds; plant time starts at the first CONFIGURE):
+  --inject """ + " --inject ".join(f"{n}@T" for n in FAULT_NAMES if n not in ("link_cut", "sample_stall")) + """
+Transport faults: --drop-pct, --corrupt-pct, --delay-ms, --cut-at-s/--cut-for-s (or --inject link_cut@T,
+sample_stall@T).
+"""
+
+
+class _Emitter:
+    """JSON lines on stdout, whole lines only (several threads emit)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+
+    def __call__(self, event: dict[str, Any]) -> None:
+        self.line(json.dumps(event, default=str))
+
+    def line(self, text: str) -> None:
+        with self._lock:
+            try:
+                sys.stdout.write(text + "\n")
+                sys.stdout.flush()
+            except (BrokenPipeError, ValueError):
+                pass   # nobody listens any more: the board runs on regardless
+
+
+def mockboard(args: argparse.Namespace) -> int:
+    from smad.board.base import BoardError
+    from smad.board.mock import MockBoard
+    from smad.board.mock_link import CanBusLink, LinkFaults, PtySerialLink
+    from smad.board.protocol.messages import Capability
+    from smad.sim.scenario import scenario_from_config
+
+    cfg = config_from_args(args)
+    overrides = {f"mockboard.link.{k}": v for k, v in (
+        ("drop_pct", args.drop_pct), ("corrupt_pct", args.corrupt_pct), ("delay_ms", args.delay_ms),
+        ("cut_at_s", args.cut_at_s), ("cut_for_s", args.cut_for_s)) if v is not None}
+    if overrides:
+        try:
+            cfg = with_overrides(cfg, overrides)
+        except ConfigError as exc:
+            raise SystemExit(f"smad mockboard: {exc}") from None
+    try:
+        faults = tuple(FaultSpec.parse(x) for x in args.inject)
+    except ValueError as exc:
+        raise SystemExit(f"smad mockboard: --inject: {exc}") from None
+    scenario = dataclasses.replace(scenario_from_config(cfg), faults=faults)
+    mock = cfg["mockboard"]
+    link_faults = LinkFaults.from_config(mock)
+    emit = _Emitter()
+    link: Any
+    try:
+        if args.transport == "serial":
+            link = PtySerialLink(link_faults, mock["serial_tx_buffer_bytes"])
+            capability = Capability.SERIAL
+        else:
+            link = CanBusLink(cfg["board"]["can"], link_faults, mock["can_tx_queue_ms"], mock["can_model_bitrate"])
+            capability = Capability.CAN_CLASSIC
+    except (BoardError, OSError) as exc:
+        print(f"smad mockboard: {exc}", file=sys.stderr)
+        return 2
+    for why in _process_settings(mock):
+        print(f"smad mockboard: {why}", file=sys.stderr)
+    emit.line(link.description)
+    board = MockBoard(cfg, scenario, link, capability, emit, cut_at_s=mock["link"]["cut_at_s"],
+                      cut_for_s=mock["link"]["cut_for_s"], link_faults=link_faults)
+
+    def _stop(_signum: int, _frame: Any) -> None:
+        board.stop()
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    timer: threading.Timer | None = None
+    if args.seconds:
+        timer = threading.Timer(args.seconds, board.stop)
+        timer.daemon = True
+        timer.start()
+    try:
+        board.run()
+    finally:
+        if timer is not None:
+            timer.cancel()
+        link.close()
+    return 0
+
+
+def _process_settings(mock: Mapping[str, Any]) -> list[str]:
+    """Scheduling for a process that stands in for hardware; returns what could not be applied."""
+    skipped = []
+    if mock["nice"] != 0:
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, mock["nice"])
+        except OSError as exc:
+            skipped.append(f"nice {mock['nice']} skipped: {exc.strerror} (needs CAP_SYS_NICE)")
+    sys.setswitchinterval(mock["gil_switch_interval_us"] * 1e-6)
+    return skipped
+
+
+def _pct(text: str) -> float:
+    v = float(text)
+    if not 0.0 <= v <= 100.0:
+        raise argparse.ArgumentTypeError(f"{text}: a percentage 0..100")
+    return v
+
+
+def _nonneg(text: str) -> float:
+    v = float(text)
+    if not v >= 0.0:
+        raise argparse.ArgumentTypeError(f"{text}: must be >= 0")
+    return v
+
+
+def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
+    p = sub.add_parser(
+        "mockboard", parents=[common], help="run the emulated board as a separate process (pty / CAN)",
+        description="The board side of protocol v1 (firmware_proto/PROTOCOL.md) around the emulated wire "
+        "and electronics, paced on the wall clock, with electrical and transport fault injection.",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--transport", choices=["serial", "can"], required=True)
+    p.add_argument("--inject", action="append", default=[], metavar="NAME@T_S",
+                   help="inject a fault at T_S plant seconds (repeatable)")
+    arg: Callable[..., Any] = p.add_argument
+    arg("--drop-pct", type=_pct, metavar="P", help="drop P %% of frames, each direction")
+    arg("--corrupt-pct", type=_pct, metavar="P", help="corrupt P %% of frames, each direction")
+    arg("--delay-ms", type=_nonneg, metavar="D", help="add D ms latency, each direction")
+    arg("--cut-at-s", type=_nonneg, metavar="T", help="cut the link at T plant seconds")
+    arg("--cut-for-s", type=_nonneg, metavar="D", help="... and restore it D seconds later (default: never)")
+    arg("--seconds", type=_nonneg, default=0.0, help="exit after this long (0 = run until SIGTERM)")
+    p.set_defaults(func=mockboard)

@@ -1,0 +1,809 @@
+"""The host side of board protocol v1 (firmware_proto/PROTOCOL.md), shared by the serial and CAN backends.
+
+`RemoteBoard` implements the Board interface over a `HostLink` (smad/board/serial.py, smad/board/can.py),
+which only moves control messages out and decoded messages in. One reader thread owns the receive side:
+it turns sample batches into SAMPLE_DTYPE arrays for read(), follows the board's fail-safe state from
+STATUS / FAULT, differences ERROR_COUNTERS, answers the ACKs of outstanding requests and resends those
+that time out. The daemon's threads (control loop, API) call set_duty / failsafe / rearm / status, which
+never block on the link: the board is hardware on the far side of a wire and the 25 Hz loop must not
+wait for it.
+
+Requests (CONFIGURE, REARM, HELLO_REQ) go out one at a time, because an ACK names only the message type.
+FAILSAFE_REQ never waits behind another request: its ACK has its own `acked_type`, so it cannot be
+mistaken for another's, and the output must go off now. A REARM is sent only once no FAILSAFE_REQ is in
+flight, so a late fail-safe can never overtake the re-arm that was meant to follow it.
+
+Fail-safe view (status().failsafe), mirroring VirtualBoard: failsafe() latches it at once, rearm()
+clears it at once (the daemon checks it in the next period), and the board's own latches (FAULT, or a
+STATUS in FAILSAFE whose FAULT was lost) set it. A REARM quotes the board's `failsafe_count`; if the board
+latched for a reason of its own since rearm() was called, the re-arm is abandoned and the new fault
+stays reported, so the daemon re-arms only over faults it has seen (PROTOCOL.md 2.5). A STALE_TOKEN is
+never retried with a newer count for the same reason.
+
+Epoch estimate (start() returns the host monotonic_ns of the start of board period 0): the board stamps
+every sample with its free-running µs clock and sends a batch as soon as its last sample is converted.
+For each batch, arrival_ns - link_latency - t_last_us*1000 is the board clock's offset plus the part of
+the transport latency that is not constant; its minimum over all batches seen so far (first during
+`board.clock_sync_ms` of streaming in open(), then continuously) is the best offset estimate. Period 0's
+board time t_start = t0_us - first_seq * sample_period_us of the first batch of the stream start()
+begins, so epoch = offset + t_start. Error: late by the smallest latency jitter observed (the reader's
+wake-up after the bytes arrive: ~0.05-0.3 ms over a pty or loopback UDP, see tests/test_board_remote.py),
+plus any fixed latency not declared in `link_latency_us` (a real UART carries a 292-byte frame for 1.46 ms
+at 2 Mbaud; FTDI-style adapters add their latency timer, set it to 1 ms); early by any latency declared
+but absent. A late estimate costs the control loop part of its `control_lead_ms`; an early one only
+makes it wait in Acquisition.wait_for. The offset keeps being tracked after start(): a board crystal
+50 ppm off drifts 3 ms a minute, which would take the control loop's deadlines a period away within
+minutes. Each 1 s window's minimum moves `epoch_ns` toward it by at most 0.2 ms (200 ppm), and the control
+loop re-reads board.epoch_ns every period. counters: clock_drift_us (measured), epoch_adjust_us (applied).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+import zlib
+from collections import deque
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from smad.board.base import BoardError, BoardInfo, BoardStatus
+from smad.board.protocol.messages import (
+    PROTOCOL_VERSION,
+    Ack,
+    AckResult,
+    BoardState,
+    Capability,
+    Channel,
+    Configure,
+    ControlMessage,
+    ErrorCounters,
+    FailsafeRequest,
+    Fault,
+    FaultReason,
+    Hello,
+    HelloRequest,
+    Message,
+    MsgType,
+    Rearm,
+    SampleBatch,
+    SetDuty,
+    Status,
+    wire16,
+)
+from smad.board.samples import SAMPLE_DTYPE
+from smad.processing.pwm import PwmDriver
+
+_M16 = 0xFFFF
+_M32 = 0xFFFFFFFF
+_QUEUE_ITEMS = 4096            # receive chunks waiting for read(): ~20 s at 5 kHz, far beyond any stall
+_RECEIVE_POLL_S = 0.02         # the reader wakes at least this often to check request timeouts
+_DRIFT_WINDOW_NS = 1_000_000_000
+_START_TIMEOUT_S = 2.0         # start(): the new stream's first batch must arrive within this
+_SLEW_NS = 200_000             # epoch tracking: at most this much per 1 s window (a 200 ppm clock error)
+_DUTY_SEND_MS = 1.5            # after the window is complete: compute + send the duty (mean ~0.6 ms) + margin
+
+_log = logging.getLogger("smad.board")
+
+_REASONS: dict[FaultReason, str] = {
+    FaultReason.NONE: "unspecified",
+    FaultReason.LINK_TIMEOUT: "link timeout",
+    FaultReason.HOST_REQUEST: "host request",
+    FaultReason.HW_OVERCURRENT: "board overcurrent",
+    FaultReason.HW_SUPPLY: "board supply out of range",
+    FaultReason.BOARD_INTERNAL: "board internal fault",
+}
+
+
+def describe_fault(reason: FaultReason, detail: int | None = None) -> str:
+    text = _REASONS.get(reason, f"reason {int(reason)}")
+    if detail is not None and reason is FaultReason.LINK_TIMEOUT:
+        text += f": no valid duty or heartbeat for {detail} periods"
+    elif detail is not None and reason is not FaultReason.HOST_REQUEST:
+        text += f" (detail {detail})"
+    return text
+
+
+def window_timing(cfg: Mapping[str, Any], block_samples: int, latency_ns: int) -> tuple[float, float, float]:
+    """(worst arrival of the control window's last sample, give-up time, its cut-off time), ms into a period.
+
+    The control loop (smad/runtime/control_loop.py) needs samples up to the cut-off `control_lead_ms`
+    before the period ends and stops waiting for them 1 ms before it ends. A sample travels in the
+    batch/block that contains it, which leaves when its own last sample is converted.
+    """
+    rates = cfg["rates"]
+    n = rates["sample_hz"] // rates["pwm_hz"]
+    sample_ms = 1e3 / rates["sample_hz"]
+    cutoff = max(1, n - round(rates["control_lead_ms"] * 1e-3 * rates["sample_hz"]))
+    worst = 0.0
+    for k in range(block_samples // math.gcd(n, block_samples)):   # the alignment repeats after this
+        last = k * n + cutoff - 1
+        end = -(-(last + 1) // block_samples) * block_samples - 1
+        worst = max(worst, (end - k * n) * sample_ms + latency_ns * 1e-6)
+    return worst, 1e3 / rates["pwm_hz"] - 1.0, cutoff * sample_ms
+
+
+def suggest_control_lead_ms(cfg: Mapping[str, Any], block_samples: int, latency_ns: int) -> float:
+    """Smallest rates.control_lead_ms (0.5 ms steps) whose window arrives in time to send the duty."""
+    lead = cfg["rates"]["control_lead_ms"]
+    period_ms = 1e3 / cfg["rates"]["pwm_hz"]
+    while lead < period_ms / 2:
+        probe = {**cfg, "rates": {**cfg["rates"], "control_lead_ms": lead}}
+        worst, give_up, _ = window_timing(probe, block_samples, latency_ns)
+        if worst <= give_up - _DUTY_SEND_MS:
+            return lead
+        lead += 0.5
+    return lead
+
+
+def auto_batch_samples(cfg: Mapping[str, Any], latency_ns: int = 0, max_ms: float = 5.0) -> int:
+    """Largest serial batch (≤ max_ms, a divisor of the period) whose frame with the control window's last
+    sample arrives by the control loop's wake-up (cut-off + runtime.transport_margin_ms): fewest frames,
+    and no waiting in the loop."""
+    rates = cfg["rates"]
+    n = rates["sample_hz"] // rates["pwm_hz"]
+    limit = max(1, min(255, int(max_ms * 1e-3 * rates["sample_hz"])))
+    for b in range(min(n, limit), 0, -1):
+        if n % b:
+            continue
+        worst_ms, _, cutoff_ms = window_timing(cfg, b, latency_ns)
+        if worst_ms <= cutoff_ms + cfg["runtime"]["transport_margin_ms"]:
+            return b
+    return 1
+
+
+class HostLink(Protocol):
+    """One transport's host end: control messages out, decoded messages (in arrival order) in."""
+
+    description: str        # what to name in errors, e.g. "serial port /dev/pts/3"
+    batch_samples: int      # CONFIGURE.batch_samples this transport wants
+    block_samples: int      # samples per frame group on the wire (serial: the batch, CAN: 16)
+    capability: Capability  # the capability bit the board must advertise for it
+    latency_ns: int         # declared fixed one-way latency (board.*.link_latency_us)
+
+    def open(self) -> None: ...
+
+    def close(self) -> None: ...
+
+    def send(self, msg: ControlMessage) -> None:
+        """Thread-safe; raises BoardError naming the port/channel on failure."""
+        ...
+
+    def receive(self, timeout_s: float) -> tuple[list[Message], int]:
+        """Whatever arrived within timeout_s, decoded ([] if nothing), and the monotonic_ns at which it was
+        taken from the OS (before decoding: that is the arrival the clock estimate wants).
+        Raises BoardError naming the port/channel on I/O failure."""
+        ...
+
+    def counters(self) -> dict[str, int]: ...
+
+
+@dataclass
+class _Request:
+    kind: MsgType
+    build: Callable[[], ControlMessage | None]   # None: abandon (superseded before it could be sent)
+    on_done: Callable[[_Request], None] | None = None
+    gen: int = 0
+    done: threading.Event = field(default_factory=threading.Event)
+    result: AckResult | None = None
+    error: str = ""
+    tries: int = 0
+    sent_ns: int = 0
+    reply: Any = None
+    followers: list[_Request] = field(default_factory=list)   # duplicates answered by this one's ACK
+
+
+class ClockSync:
+    """Board µs clock → host monotonic_ns, from the smallest observed (arrival − board time)."""
+
+    def __init__(self) -> None:
+        self._last32: int | None = None
+        self._board64 = 0
+        self.offset_ns: int | None = None    # host ns at board time 0 of the extended board clock
+        self.samples = 0
+        self._window_start_ns = 0
+        self._window_min: int | None = None
+        self.recent_offset_ns: int | None = None   # minimum over the last complete window
+        self.windows = 0                            # complete windows so far
+
+    def extend(self, t32: int) -> int:
+        """The board's 32-bit time on the extended (64-bit) board clock, near the last one observed."""
+        return self._extend(t32)
+
+    def _extend(self, t32: int) -> int:
+        if self._last32 is None:
+            return t32
+        return self._board64 + ((((t32 - self._last32) & _M32) + 0x80000000) & _M32) - 0x80000000
+
+    def observe(self, t32: int, arrival_ns: int) -> None:
+        b64 = self._extend(t32)
+        self._last32, self._board64 = t32, b64
+        cand = arrival_ns - b64 * 1000
+        self.offset_ns = cand if self.offset_ns is None else min(self.offset_ns, cand)
+        self.samples += 1
+        if self._window_min is None or arrival_ns - self._window_start_ns > _DRIFT_WINDOW_NS:
+            if self._window_min is not None:
+                self.recent_offset_ns = self._window_min
+                self.windows += 1
+            self._window_start_ns, self._window_min = arrival_ns, cand
+        else:
+            self._window_min = min(self._window_min, cand)
+
+    def host_ns(self, t32: int) -> int:
+        if self.offset_ns is None:
+            raise BoardError("no board timestamps seen yet")
+        return self.offset_ns + self._extend(t32) * 1000
+
+
+class RemoteBoard:
+    """Board interface over protocol v1. Built by SerialBoard / CanBoard with their link."""
+
+    def __init__(self, cfg: Mapping[str, Any], link: HostLink) -> None:
+        rates, board = cfg["rates"], cfg["board"]
+        self.link = link
+        self._cfg = cfg
+        self.sample_hz: int = rates["sample_hz"]
+        self.pwm_hz: int = rates["pwm_hz"]
+        self.configure_msg = Configure(
+            sample_rate_hz=self.sample_hz,
+            pwm_ticks=max(1, round(1.0 / rates["duty_resolution"])),
+            pwm_freq_hz=self.pwm_hz,
+            channels=Channel.ALL,
+            batch_samples=link.batch_samples,
+            max_stale_periods=board["max_stale_periods"],
+        )
+        problems = self.configure_msg.problems()
+        if self.pwm_hz > 0xFF:
+            problems.append(f"pwm_hz {self.pwm_hz} does not fit the protocol's u8")
+        if board["max_stale_periods"] > 0xFF:
+            problems.append("board.max_stale_periods does not fit the protocol's u8")
+        if problems:
+            raise BoardError(f"{link.description}: configuration not expressible in protocol v1: "
+                             + "; ".join(problems))
+        self.period_us = self.configure_msg.sample_period_us
+        self._timeout_ns = round(board["request_timeout_ms"] * 1e6)
+        self._retries: int = board["request_retries"]
+        self._sync_s = board["clock_sync_ms"] * 1e-3
+        # duty -> ticks exactly as the emulated board's PWM does it (dither is a host matter, PROTOCOL 2.1)
+        self._pwm = PwmDriver(self.configure_msg.pwm_ticks, rates["dither"])
+        self.info: BoardInfo | None = None
+        self.hello: Hello | None = None
+        self.clock = ClockSync()
+        self.epoch_ns = 0              # host time of period 0; follows the board's clock drift once started
+        self._epoch_offset_ns = 0      # the clock offset start() used
+        self._tracked_offset_ns = 0    # ... and the one epoch_ns uses now
+        self._t_start_b64 = 0          # board time of period 0 on the extended board clock
+        self._windows_seen = 0
+
+        self._lock = threading.Lock()          # board state view
+        self._req_lock = threading.RLock()     # request queue
+        self._queue: queue.Queue[np.ndarray] = queue.Queue(maxsize=_QUEUE_ITEMS)
+        self._stop = threading.Event()
+        self._reader: threading.Thread | None = None
+        self._opened = False
+        self._closed = False
+        self._started = False
+        self._delivering = False
+        self._expect_restart = False
+        self._first_batch = threading.Event()
+        self._t_origin_us = 0
+        self._status_seen = threading.Event()
+
+        self._inflight: dict[MsgType, _Request] = {}
+        self._waiting: deque[_Request] = deque()
+
+        self._latched = False
+        self._reason = ""
+        self._gen = 0                  # bumped by every failsafe()/rearm(): the newest intent wins
+        self._rearm_gens: set[int] = set()   # rearm() calls whose REARM is queued or in flight
+        self._board_faults = 0         # latches the board made by itself (not our FAILSAFE_REQ)
+        self._last_fault = ""
+        self._verify_armed = False
+        self._reset_seen = False
+        self._fs_count = 0             # the board's failsafe_count (wire16), from STATUS / FAULT
+        self._board_state: BoardState | None = None
+        self._stale_periods = 0
+        self._sent_periods: deque[int] = deque(maxlen=8)
+        self._board_counter_last: ErrorCounters | None = None
+        self._rx_error = ""
+        self._counters: dict[str, int] = dict.fromkeys((
+            "stale_duty", "late_duty", "duty_out_of_window", "duty_refused", "board_crc_errors",
+            "board_framing_errors", "board_dropped_samples", "request_resends", "request_failures",
+            "unexpected_acks", "queue_full", "board_resets", "tx_errors", "rx_errors", "stream_restarts",
+            "clock_drift_us", "epoch_adjust_us",
+        ), 0)
+
+    # ------------------------------------------------------------------ Board interface
+    def open(self) -> BoardInfo:
+        if self._opened:
+            raise BoardError(f"{self.link.description}: already open")
+        self.link.open()
+        self._opened = True
+        self._reader = threading.Thread(target=self._read_loop, name="board-reader", daemon=True)
+        self._reader.start()
+        try:
+            return self._handshake()
+        except BaseException:
+            self.close()
+            raise
+
+    def _handshake(self) -> BoardInfo:
+        desc = self.link.description
+        hello = self._request_sync(MsgType.HELLO_REQ, lambda: HelloRequest(PROTOCOL_VERSION), "HELLO_REQ")
+        assert isinstance(hello, Hello)
+        self.hello = hello
+        if hello.protocol_version != PROTOCOL_VERSION:
+            raise BoardError(f"{desc}: board speaks protocol v{hello.protocol_version}, this host v{PROTOCOL_VERSION}")
+        if not hello.capabilities & self.link.capability:
+            raise BoardError(f"{desc}: board does not advertise {self.link.capability.name}")
+        if self.sample_hz > hello.max_sample_rate_hz:
+            raise BoardError(f"{desc}: rates.sample_hz {self.sample_hz} above the board's maximum "
+                             f"{hello.max_sample_rate_hz}")
+        if self.configure_msg.batch_samples > hello.max_batch_samples:
+            raise BoardError(f"{desc}: batch of {self.configure_msg.batch_samples} samples above the board's "
+                             f"maximum {hello.max_batch_samples}")
+        self._configure(self.configure_msg)
+        # learn the board clock against ours while the stream runs (samples are not delivered yet)
+        end = time.monotonic() + max(self._sync_s, 0.0)
+        while time.monotonic() < end or self.clock.samples < 3:
+            if time.monotonic() > end + 2.0:
+                raise BoardError(f"{desc}: configured, but no sample batches arrived within 2 s")
+            time.sleep(0.01)
+        worst_ms, give_up_ms, cutoff_ms = window_timing(self._cfg, self.link.block_samples, self.link.latency_ns)
+        if worst_ms > give_up_ms - _DUTY_SEND_MS:
+            _log.warning(
+                "%s: the last sample the controller needs (cut-off %.1f ms) can arrive %.1f ms into the %.0f ms "
+                "period: too late to compute and send the next duty in time (late windows, LATE duties); "
+                "raise rates.control_lead_ms to at least %.1f", desc, cutoff_ms, worst_ms, give_up_ms + 1.0,
+                suggest_control_lead_ms(self._cfg, self.link.block_samples, self.link.latency_ns))
+        caps = tuple(c.name.lower() for c in Capability if c in hello.capabilities and c.name)
+        self.info = BoardInfo(desc, hello.protocol_version, self.sample_hz, self.pwm_hz, caps)
+        return self.info
+
+    def _configure(self, msg: Configure) -> None:
+        desc = self.link.description
+        res = self._request_result(MsgType.CONFIGURE, lambda: msg)
+        if res is AckResult.BAD_STATE:
+            # still ARMED from an earlier session (a host that died): fail-safe it, then configure
+            self._request_result(MsgType.FAILSAFE_REQ, lambda: FailsafeRequest(self._reason_code("reconfigure")))
+            res = self._request_result(MsgType.CONFIGURE, lambda: msg)
+        if res is not AckResult.OK:
+            why = "no answer" if res is None else res.name
+            extra = "; ".join(msg.problems()) if res is AckResult.BAD_VALUE else ""
+            raise BoardError(f"{desc}: CONFIGURE {msg} refused: {why} {extra}".rstrip())
+
+    def start(self) -> int:
+        desc = self.link.description
+        if not self._opened or self.info is None:
+            raise BoardError(f"{desc}: start() before open()")
+        if self._started:
+            raise BoardError(f"{desc}: already started")
+        self._first_batch.clear()
+        self._status_seen.clear()
+        with self._lock:
+            self._expect_restart = True
+        self._configure(self.configure_msg)   # the stream restarts at seq 0, period 0 starts now
+        if not self._first_batch.wait(_START_TIMEOUT_S):
+            raise BoardError(f"{desc}: the sample stream did not restart after CONFIGURE")
+        self._status_seen.wait(0.5)   # the period-0 STATUS carries the failsafe_count REARM must quote
+        with self._lock:
+            count = self._fs_count
+            self._latched, self._reason = False, ""
+            self._gen += 1
+        res = self._request_result(MsgType.REARM, lambda: Rearm(wire16(count)))
+        if res is AckResult.STALE_TOKEN:   # a latch we had not heard of yet: quote the newest count once
+            self._status_seen.clear()
+            self._status_seen.wait(0.5)
+            res = self._request_result(MsgType.REARM, lambda: Rearm(wire16(self._fs_count)))
+        if res is not AckResult.OK:
+            raise BoardError(f"{desc}: the board refused to arm: {'no answer' if res is None else res.name}")
+        with self._lock:
+            self._started = True
+            self._epoch_offset_ns = self._tracked_offset_ns = self.epoch_ns - self._t_start_b64 * 1000
+            self._windows_seen = self.clock.windows
+        return self.epoch_ns
+
+    def read(self, timeout_s: float) -> np.ndarray:
+        try:
+            first = self._queue.get(timeout=timeout_s)
+        except queue.Empty:
+            return np.empty(0, dtype=SAMPLE_DTYPE)
+        parts = [first]
+        while True:   # drain whatever else is ready: the host consumes in batches
+            try:
+                parts.append(self._queue.get_nowait())
+            except queue.Empty:
+                break
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+    def set_duty(self, period_index: int, duty: float) -> None:
+        if not self._started or self._closed:
+            return
+        with self._lock:
+            if self._latched and not self._rearm_pending():
+                return   # the board NAKs duties while latched; nothing to keep alive
+            ticks = self._pwm.ticks_on(float(duty) if duty == duty else 0.0)
+            self._sent_periods.append(wire16(period_index))
+        self._send(SetDuty(wire16(period_index), ticks))
+
+    def failsafe(self, reason: str) -> None:
+        if not self._opened or self._closed:
+            return
+        with self._lock:
+            self._gen += 1
+            self._latched = True
+            self._reason = f"host request: {reason}"
+        code = self._reason_code(reason)
+        self._submit(_Request(MsgType.FAILSAFE_REQ, lambda: FailsafeRequest(code)))
+
+    def rearm(self) -> None:
+        if not self._started or self._closed:
+            return
+        with self._lock:
+            if self._reset_seen:
+                # the board lost its configuration; its stream numbering cannot resume under this daemon
+                self._reason = "board reset (unsolicited HELLO): restart the daemon to reconfigure it"
+                self._latched = True
+                return
+            self._gen += 1
+            gen, faults_at_call = self._gen, self._board_faults
+            self._latched, self._reason = False, ""
+            self._rearm_gens.add(gen)
+
+        def build() -> ControlMessage | None:
+            with self._lock:
+                if self._gen != gen:
+                    return None   # a later failsafe()/rearm() superseded this one
+                if self._board_faults != faults_at_call:
+                    return None   # the board latched again: the daemon must see that fault first
+                return Rearm(wire16(self._fs_count))
+
+        self._submit(_Request(MsgType.REARM, build, self._rearm_done, gen))
+
+    def status(self) -> BoardStatus:
+        with self._lock:
+            counters = dict(self._counters)
+            reason = self._reason
+            latched = self._latched
+            stale = self._stale_periods
+            if self._started and self.clock.recent_offset_ns is not None:
+                counters["clock_drift_us"] = round((self.clock.recent_offset_ns - self._epoch_offset_ns) / 1000)
+                counters["epoch_adjust_us"] = round((self._tracked_offset_ns - self._epoch_offset_ns) / 1000)
+        counters.update(self.link.counters())
+        return BoardStatus(latched, reason, stale, counters)
+
+    def close(self) -> None:
+        if self._closed or not self._opened:
+            self._closed = True
+            return
+        try:
+            if self._reader is not None and self._reader.is_alive() and not self._rx_error:
+                # duty 0 latched, then stop the stream (a board in FAILSAFE accepts CONFIGURE)
+                with self._lock:
+                    latched = self._latched and not self._rearm_pending()
+                if not latched:
+                    self.failsafe("host closing")
+                off = Configure(**{**_configure_fields(self.configure_msg), "channels": Channel(0)})
+                self._request_result(MsgType.CONFIGURE, lambda: off, tries=2)
+        except BoardError:
+            pass
+        finally:
+            self._closed = True
+            self._started = False
+            self._stop.set()
+            if self._reader is not None:
+                self._reader.join(timeout=1.0)
+            self.link.close()
+
+    # ------------------------------------------------------------------ requests
+    def _request_sync(self, kind: MsgType, build: Callable[[], ControlMessage | None], what: str) -> Any:
+        req = _Request(kind, build)
+        self._submit(req)
+        if not req.done.wait(self._wait_s(self._retries)) or (req.result is None and req.reply is None):
+            raise BoardError(f"{self.link.description}: no answer to {what} after {req.tries} tries "
+                             f"({req.error or 'timeout'})")
+        return req.reply
+
+    def _request_result(self, kind: MsgType, build: Callable[[], ControlMessage | None],
+                        tries: int | None = None) -> AckResult | None:
+        req = _Request(kind, build)
+        if tries is not None:
+            req.tries = max(0, self._retries + 1 - tries)   # fewer resends (close())
+        self._submit(req)
+        req.done.wait(self._wait_s(self._retries))
+        return req.result
+
+    def _wait_s(self, retries: int) -> float:
+        return (retries + 1) * self._timeout_ns * 1e-9 + 0.5
+
+    def _submit(self, req: _Request) -> None:
+        with self._req_lock:
+            if req.kind is MsgType.FAILSAFE_REQ:
+                current = self._inflight.get(MsgType.FAILSAFE_REQ)
+                if current is not None:
+                    # one latch is enough, and no REARM can pass it (REARMs wait for it): share its ACK
+                    current.followers.append(req)
+                else:
+                    self._transmit(req)
+            elif not self._inflight:
+                self._transmit(req)
+            else:
+                self._waiting.append(req)
+
+    def _transmit(self, req: _Request) -> None:
+        """Send (or resend) a request; holds _req_lock."""
+        msg = req.build()
+        if msg is None:
+            self._finish(req, None, "superseded")
+            return
+        req.tries += 1
+        req.sent_ns = time.monotonic_ns()
+        self._inflight[req.kind] = req
+        if not self._send(msg):
+            req.error = "send failed"
+
+    def _finish(self, req: _Request, result: AckResult | None, error: str = "", reply: Any = None) -> None:
+        """Complete a request and start the next waiting one; holds _req_lock."""
+        if self._inflight.get(req.kind) is req:
+            del self._inflight[req.kind]
+        req.result, req.reply = result, reply
+        if error:
+            req.error = error
+        if result is None and reply is None:
+            with self._lock:
+                self._counters["request_failures"] += 1
+        if req.on_done is not None:
+            req.on_done(req)
+        req.done.set()
+        for f in req.followers:
+            f.result, f.error = result, req.error
+            f.done.set()
+        self._next()
+
+    def _next(self) -> None:
+        # a REARM waits for any FAILSAFE_REQ in flight; everything else for any request in flight
+        while self._waiting and not self._inflight:
+            self._transmit(self._waiting.popleft())
+
+    def _check_timeouts(self, now_ns: int) -> None:
+        with self._req_lock:
+            for req in list(self._inflight.values()):
+                if now_ns - req.sent_ns < self._timeout_ns:
+                    continue
+                if req.tries > self._retries:
+                    self._finish(req, None, f"no ACK after {req.tries} tries")
+                else:
+                    with self._lock:
+                        self._counters["request_resends"] += 1
+                    self._transmit(req)
+
+    def _rearm_pending(self) -> bool:
+        """The newest intent is a re-arm whose REARM is queued or in flight (caller holds _lock)."""
+        return self._gen in self._rearm_gens
+
+    def _rearm_done(self, req: _Request) -> None:
+        with self._lock:
+            self._rearm_gens.discard(req.gen)
+            if req.gen != self._gen:
+                return
+            res = req.result
+            if res is AckResult.OK:
+                return
+            if res is AckResult.BAD_STATE:
+                # ARMED already: an earlier try of ours got through and its ACK was lost; a STATUS confirms
+                self._verify_armed = True
+                return
+            self._latched = True
+            if req.error == "superseded":
+                self._reason = self._last_fault or "board fault"
+            elif res is AckResult.STALE_TOKEN:
+                self._reason = f"re-arm refused (stale failsafe_count): the board latched again: {self._last_fault}"
+            elif res is None:
+                self._reason = f"re-arm: no answer from the board ({req.error})"
+            else:
+                self._reason = f"re-arm refused: {res.name}"
+
+    @staticmethod
+    def _reason_code(reason: str) -> int:
+        # FAILSAFE_REQ carries a host code that the board echoes in FAULT.detail: a short hash of the
+        # reason text, so a FAULT can be matched with the daemon's log line
+        return (zlib.crc32(reason.encode()) & 0xFF) or 1
+
+    def _send(self, msg: ControlMessage) -> bool:
+        try:
+            self.link.send(msg)
+            return True
+        except BoardError as exc:
+            with self._lock:
+                self._counters["tx_errors"] += 1
+                self._rx_error = self._rx_error or str(exc)
+            return False
+
+    # ------------------------------------------------------------------ the reader thread
+    def _read_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msgs, arrival_ns = self.link.receive(_RECEIVE_POLL_S)
+            except BoardError as exc:
+                with self._lock:
+                    self._counters["rx_errors"] += 1
+                    self._rx_error = str(exc)
+                self._stop.wait(0.1)
+                self._check_timeouts(time.monotonic_ns())
+                continue
+            if msgs:
+                with self._lock:
+                    self._rx_error = ""
+                self._dispatch(msgs, arrival_ns)
+            self._check_timeouts(time.monotonic_ns())
+
+    def _dispatch(self, msgs: list[Message], arrival_ns: int) -> None:
+        parts: list[np.ndarray] = []
+        latency = self.link.latency_ns
+        for msg in msgs:
+            if isinstance(msg, SampleBatch):
+                s = msg.samples
+                t_last32 = int(s["t_us"][-1]) & _M32
+                self.clock.observe(t_last32, arrival_ns - latency)
+                if self.clock.windows != self._windows_seen and self._started:
+                    self._follow_drift()
+                arr = self._on_batch(msg)
+                if arr is not None:
+                    parts.append(arr)
+            else:
+                if parts:   # keep samples and control messages in arrival order
+                    self._put(parts)
+                    parts = []
+                self._on_control(msg)
+        if parts:
+            self._put(parts)
+
+    def _follow_drift(self) -> None:
+        """Move epoch_ns toward the last window's offset, at most _SLEW_NS a window: a board crystal tens of
+        ppm off would otherwise take the control loop's deadlines a period away within minutes."""
+        self._windows_seen = self.clock.windows
+        target = self.clock.recent_offset_ns
+        if target is None:
+            return
+        step = max(-_SLEW_NS, min(_SLEW_NS, target - self._tracked_offset_ns))
+        with self._lock:
+            self._tracked_offset_ns += step
+            self.epoch_ns = self._tracked_offset_ns + self._t_start_b64 * 1000
+
+    def _put(self, parts: list[np.ndarray]) -> None:
+        arr = parts[0] if len(parts) == 1 else np.concatenate(parts)
+        try:
+            self._queue.put_nowait(arr)
+        except queue.Full:
+            with self._lock:
+                self._counters["queue_full"] += 1
+
+    def _on_batch(self, batch: SampleBatch) -> np.ndarray | None:
+        s = batch.samples
+        with self._lock:
+            if batch.stream_restarted:
+                self._counters["stream_restarts"] += 1
+                if self._expect_restart:
+                    self._expect_restart = False
+                    first_seq = int(s["seq"][0])
+                    self._t_origin_us = int(s["t_us"][0]) - first_seq * self.period_us
+                    start32 = (int(s["t_us"][0]) - first_seq * self.period_us) & _M32
+                    self._t_start_b64 = self.clock.extend(start32)
+                    self.epoch_ns = self.clock.host_ns(start32)
+                    self._delivering = True
+                    self._first_batch.set()
+                elif self._delivering:
+                    # the stream went back to seq 0 under a running daemon: its periods no longer line up
+                    self._delivering = False
+                    self._latched = True
+                    self._reason = "the board restarted its sample stream: restart the daemon"
+            if not self._delivering:
+                return None
+        out = s.copy() if not s.flags.writeable else s
+        # t_us from period 0's start, as the virtual board gives it (the board's clock origin is arbitrary)
+        if self._t_origin_us >= 0:
+            out["t_us"] -= np.uint64(self._t_origin_us)
+        else:
+            out["t_us"] += np.uint64(-self._t_origin_us)
+        return out
+
+    def _on_control(self, msg: Message) -> None:
+        if isinstance(msg, Status):
+            self._on_status(msg)
+        elif isinstance(msg, Ack):
+            self._on_ack(msg)
+        elif isinstance(msg, Fault):
+            self._on_fault(msg)
+        elif isinstance(msg, ErrorCounters):
+            self._on_error_counters(msg)
+        elif isinstance(msg, Hello):
+            self._on_hello(msg)
+        # host→board messages (our own frames on a shared bus) are ignored
+
+    def _on_ack(self, ack: Ack) -> None:
+        if ack.acked_type is MsgType.SET_DUTY:
+            key = {AckResult.LATE: "late_duty", AckResult.OUT_OF_WINDOW: "duty_out_of_window"}.get(
+                ack.result, "duty_refused")
+            with self._lock:
+                self._counters[key] += 1
+            return
+        with self._req_lock:
+            req = self._inflight.get(ack.acked_type)
+            if req is None:
+                with self._lock:
+                    self._counters["unexpected_acks"] += 1
+                return
+            self._finish(req, ack.result)
+
+    def _on_hello(self, hello: Hello) -> None:
+        with self._req_lock:
+            req = self._inflight.get(MsgType.HELLO_REQ)
+            if req is not None:
+                self._finish(req, AckResult.OK, reply=hello)
+                return
+        with self._lock:
+            if self._started:
+                # an unsolicited HELLO is a board reset: arming and stream are gone (PROTOCOL.md 2.2)
+                self._counters["board_resets"] += 1
+                self._reset_seen = True
+                self._delivering = False
+                self._latched = True
+                self._reason = "board reset (unsolicited HELLO): restart the daemon to reconfigure it"
+                self._board_faults += 1
+
+    def _on_fault(self, fault: Fault) -> None:
+        with self._lock:
+            self._fs_count = fault.failsafe_count
+            text = describe_fault(fault.reason, fault.detail)
+            if fault.reason is FaultReason.HOST_REQUEST:
+                if not self._latched:   # a resend of ours that arrived after a re-arm: the board is latched
+                    self._latched, self._reason = True, text
+                return
+            self._board_faults += 1
+            self._last_fault = text
+            self._latched, self._reason = True, text
+
+    def _on_status(self, st: Status) -> None:
+        with self._lock:
+            new_latch = st.failsafe_count != self._fs_count
+            self._fs_count = st.failsafe_count
+            self._board_state = st.state
+            pending = self._rearm_pending()
+            if st.state is BoardState.FAILSAFE:
+                self._stale_periods = 0
+                if not self._latched and not pending and self._started:
+                    # latched, and the FAULT saying so never reached us
+                    text = describe_fault(st.fault_reason) + " (its FAULT message was lost)"
+                    if new_latch or st.fault_reason is not FaultReason.HOST_REQUEST:
+                        self._board_faults += 1
+                        self._last_fault = text
+                    self._latched, self._reason = True, text
+                self._verify_armed = False
+            elif st.state is BoardState.ARMED:
+                self._verify_armed = False
+                if st.period_index in self._sent_periods:
+                    self._stale_periods = 0
+                else:
+                    self._stale_periods += 1
+            elif self._started and not pending and (self._verify_armed or not self._latched):
+                self._verify_armed = False
+                self._latched, self._reason = True, "the board is not armed (IDLE)"
+        self._status_seen.set()
+
+    def _on_error_counters(self, ec: ErrorCounters) -> None:
+        with self._lock:
+            last, self._board_counter_last = self._board_counter_last, ec
+            if last is None:
+                return   # free running since board reset: the first report is the baseline
+            for name, key in (("crc_errors", "board_crc_errors"), ("framing_errors", "board_framing_errors"),
+                              ("dropped_samples", "board_dropped_samples"), ("stale_duty", "stale_duty")):
+                self._counters[key] += (getattr(ec, name) - getattr(last, name)) & _M16
+
+
+def _configure_fields(cfg: Configure) -> dict[str, Any]:
+    return {f: getattr(cfg, f) for f in cfg.__dataclass_fields__}

@@ -1,0 +1,163 @@
+"""The mock board's protocol state machine (smad/board/mock.py), message by message, without its timer."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from smad.board.mock import MockBoard
+from smad.board.protocol.messages import (
+    Ack,
+    AckResult,
+    BoardState,
+    Capability,
+    Configure,
+    ControlMessage,
+    ErrorCounters,
+    FailsafeRequest,
+    Fault,
+    FaultReason,
+    Heartbeat,
+    Hello,
+    HelloRequest,
+    MsgType,
+    Rearm,
+    SampleBatch,
+    SetDuty,
+)
+from smad.config import load_config
+from smad.sim.scenario import scenario_from_config
+
+
+class FakeLink:
+    description = "fake"
+    dropped_samples = 0
+    crc_errors = 0
+    framing_errors = 0
+
+    def __init__(self) -> None:
+        self.sent: list[ControlMessage] = []
+
+    def start(self, sink: Any) -> None:
+        pass
+
+    def send_control(self, msg: ControlMessage, t_ns: int | None = None) -> None:
+        self.sent.append(msg)
+
+    def send_samples(self, batch: SampleBatch, t_ns: int) -> None:
+        pass
+
+    def poll(self) -> bool:
+        return True
+
+    def close(self) -> None:
+        pass
+
+    def acks(self, kind: MsgType) -> list[AckResult]:
+        return [m.result for m in self.sent if isinstance(m, Ack) and m.acked_type is kind]
+
+
+@pytest.fixture
+def mock() -> tuple[MockBoard, FakeLink]:
+    cfg = load_config()
+    link = FakeLink()
+    return MockBoard(cfg, scenario_from_config(cfg), link, Capability.SERIAL, lambda e: None), link
+
+
+def _configured(mock: MockBoard, link: FakeLink) -> None:
+    mock.on_message(Configure())
+    assert link.acks(MsgType.CONFIGURE)[-1] is AckResult.OK
+    assert mock.stream is not None and mock.state is BoardState.IDLE
+
+
+def test_hello_and_counters(mock: tuple[MockBoard, FakeLink]) -> None:
+    board, link = mock
+    board.on_message(HelloRequest(1))
+    hello, counters = link.sent[-2:]
+    assert isinstance(hello, Hello) and hello.protocol_version == 1
+    assert Capability.SERIAL in hello.capabilities and hello.max_batch_samples == 255
+    assert isinstance(counters, ErrorCounters)
+
+
+def test_configure_rules(mock: tuple[MockBoard, FakeLink]) -> None:
+    board, link = mock
+    board.on_message(Configure(sample_rate_hz=3000))          # 10^6 % 3000 != 0
+    board.on_message(Configure(batch_samples=0))
+    assert link.acks(MsgType.CONFIGURE) == [AckResult.BAD_VALUE, AckResult.BAD_VALUE]
+    board.on_message(HelloRequest(2))                          # a host of another version
+    board.on_message(Configure())
+    assert link.acks(MsgType.CONFIGURE)[-1] is AckResult.VERSION_MISMATCH
+    board.on_message(HelloRequest(1))
+    _configured(board, link)
+    board.on_message(Rearm(0))
+    board.on_message(Configure())                              # not while ARMED
+    assert link.acks(MsgType.CONFIGURE)[-1] is AckResult.BAD_STATE
+
+
+def test_duty_window_and_states(mock: tuple[MockBoard, FakeLink]) -> None:
+    board, link = mock
+    board.on_message(SetDuty(1, 10))                           # unconfigured IDLE
+    _configured(board, link)
+    board.on_message(SetDuty(1, 10))                           # configured, not armed
+    assert link.acks(MsgType.SET_DUTY) == [AckResult.BAD_STATE, AckResult.BAD_STATE]
+    board.on_message(Rearm(7))
+    assert link.acks(MsgType.REARM)[-1] is AckResult.STALE_TOKEN
+    board.on_message(Rearm(0))
+    assert board.state is BoardState.ARMED and link.acks(MsgType.REARM)[-1] is AckResult.OK
+    board.on_message(Rearm(0))
+    assert link.acks(MsgType.REARM)[-1] is AckResult.BAD_STATE
+    board.period = 10
+    n = len(link.acks(MsgType.SET_DUTY))
+    board.on_message(SetDuty(11, 201))                         # > pwm_ticks
+    board.on_message(SetDuty(10, 5))                           # this period: late
+    board.on_message(SetDuty(9, 5))                            # a past one: late
+    board.on_message(SetDuty(13, 5))                           # three ahead
+    assert link.acks(MsgType.SET_DUTY)[n:] == [AckResult.BAD_VALUE, AckResult.LATE, AckResult.LATE,
+                                               AckResult.OUT_OF_WINDOW]
+    board.on_message(SetDuty(11, 50))
+    board.on_message(SetDuty(12, 60))
+    board.on_message(SetDuty(11, 70))                          # replaces the first
+    assert board._duties == {11: 70, 12: 60}
+    assert len(link.acks(MsgType.SET_DUTY)) == n + 4           # accepted ones are not acknowledged
+    # period indices wrap modulo 2^16
+    board.period = 0xFFFF
+    board.on_message(SetDuty(0, 5))
+    assert board._duties[0x10000] == 5
+
+
+def test_failsafe_latches_clears_duties_and_needs_the_current_count(mock: tuple[MockBoard, FakeLink]) -> None:
+    board, link = mock
+    _configured(board, link)
+    board.on_message(Rearm(0))
+    board.period = 3
+    board.on_message(SetDuty(4, 100))
+    board.on_message(FailsafeRequest(42))
+    fault = next(m for m in link.sent if isinstance(m, Fault))
+    assert fault.reason is FaultReason.HOST_REQUEST and fault.detail == 42 and fault.failsafe_count == 1
+    assert fault.state_before is BoardState.ARMED
+    # FAULT before its ACK, the stored duty is gone, SET_DUTY is refused
+    assert link.sent.index(fault) < len(link.sent) - 1 and link.acks(MsgType.FAILSAFE_REQ) == [AckResult.OK]
+    assert board._duties == {} and board.state is BoardState.FAILSAFE
+    board.on_message(SetDuty(5, 10))
+    assert link.acks(MsgType.SET_DUTY)[-1] is AckResult.BAD_STATE
+    board.on_message(FailsafeRequest(1))                       # again: latched again, count + 1
+    assert board.failsafe_count == 2
+    board.on_message(Configure())                              # accepted, stays FAILSAFE
+    assert link.acks(MsgType.CONFIGURE)[-1] is AckResult.OK and board.state is BoardState.FAILSAFE
+    board.on_message(Rearm(1))
+    assert link.acks(MsgType.REARM)[-1] is AckResult.STALE_TOKEN
+    board.on_message(Rearm(2))
+    assert board.state is BoardState.ARMED and board._duties == {}
+
+
+def test_heartbeat_validity(mock: tuple[MockBoard, FakeLink]) -> None:
+    board, link = mock
+    _configured(board, link)
+    board.on_message(Rearm(0))
+    board.period = 20
+    board._last_live = 0
+    board.on_message(Heartbeat(17))                            # 3 periods old: not alive (N = 3)
+    assert board._last_live == 0
+    board.on_message(Heartbeat(18))
+    assert board._last_live == 20

@@ -85,7 +85,7 @@ def test_cli_config_show_json_and_error_exit():
     assert "chain.supply" in bad.stderr
 
 
-@pytest.mark.parametrize("profile", ["serial.yaml", "can.yaml", "sim.yaml"])
+@pytest.mark.parametrize("profile", ["serial.yaml", "can.yaml", "can-mock.yaml", "sim.yaml"])
 def test_bench_profiles_load(profile):
     from smad.config import DEFAULT_PATH
 

@@ -76,7 +76,7 @@ from smad.board.protocol.messages import (
     Status,
     wire16,
 )
-from smad.board.samples import SAMPLE_DTYPE
+from smad.board.samples import drain_batches
 from smad.processing.pwm import PwmDriver
 
 _M16 = 0xFFFF
@@ -409,17 +409,7 @@ class RemoteBoard:
         return self.epoch_ns
 
     def read(self, timeout_s: float) -> np.ndarray:
-        try:
-            first = self._queue.get(timeout=timeout_s)
-        except queue.Empty:
-            return np.empty(0, dtype=SAMPLE_DTYPE)
-        parts = [first]
-        while True:   # drain whatever else is ready: the host consumes in batches
-            try:
-                parts.append(self._queue.get_nowait())
-            except queue.Empty:
-                break
-        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+        return drain_batches(self._queue, timeout_s)
 
     def set_duty(self, period_index: int, duty: float) -> None:
         if not self._started or self._closed:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import queue
+
 import numpy as np
 
 # One row per 5 kHz sample, as a board delivers it: raw ADC codes, never volts.
@@ -20,3 +22,19 @@ SAMPLE_DTYPE = np.dtype(
 
 def empty_block(n: int) -> np.ndarray:
     return np.zeros(n, dtype=SAMPLE_DTYPE)
+
+
+def drain_batches(batches: queue.Queue[np.ndarray], timeout_s: float) -> np.ndarray:
+    """The next sample batch from a backend's queue, merged with every batch already waiting:
+    the host consumes samples in batches. Empty after timeout_s without data."""
+    try:
+        first = batches.get(timeout=timeout_s)
+    except queue.Empty:
+        return np.empty(0, dtype=SAMPLE_DTYPE)
+    parts = [first]
+    while True:
+        try:
+            parts.append(batches.get_nowait())
+        except queue.Empty:
+            break
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from smad.board.base import BoardError, BoardInfo, BoardStatus
-from smad.board.samples import SAMPLE_DTYPE
+from smad.board.samples import drain_batches
 from smad.runtime.realtime import apply_thread_priority
 from smad.sim.board import EmulatedBoard
 from smad.sim.scenario import Scenario
@@ -76,17 +76,7 @@ class VirtualBoard:
         return self.epoch_ns
 
     def read(self, timeout_s: float) -> np.ndarray:
-        try:
-            first = self._queue.get(timeout=timeout_s)
-        except queue.Empty:
-            return np.empty(0, dtype=SAMPLE_DTYPE)
-        parts = [first]
-        while True:  # drain whatever else is ready: the host consumes in batches
-            try:
-                parts.append(self._queue.get_nowait())
-            except queue.Empty:
-                break
-        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+        return drain_batches(self._queue, timeout_s)
 
     def set_duty(self, period_index: int, duty: float) -> None:
         if self._link_down():

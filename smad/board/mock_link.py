@@ -133,7 +133,31 @@ def _flip_byte(data: bytes, rng: np.random.Generator) -> bytes:
 # ------------------------------------------------------------------ serial (pty)
 
 
-class PtySerialLink:
+class _ThreadedLink:
+    """What both transports share: a receive thread, a transmit thread and the RX delay line.
+
+    Subclasses provide faults, _cond, _stop, _threads, _rx_delay, _sink, _rx_loop, _tx_loop and
+    _deliver_rx."""
+
+    def start(self, sink: MessageSink) -> None:
+        self._sink = sink
+        self._rx_delay = DelayLine(self.faults.delay_ns, self._deliver_rx, "mock-rx-delay")
+        for target, name in ((self._rx_loop, "mock-rx"), (self._tx_loop, "mock-tx")):
+            t = threading.Thread(target=target, name=name, daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def _stop_threads(self) -> None:
+        self._stop.set()
+        with self._cond:
+            self._cond.notify()
+        if self._rx_delay is not None:
+            self._rx_delay.close()
+        for t in self._threads:
+            t.join(timeout=1.0)
+
+
+class PtySerialLink(_ThreadedLink):
     """Board end of the serial transport on a pty master."""
 
     def __init__(self, faults: LinkFaults, tx_buffer_bytes: int) -> None:
@@ -167,22 +191,8 @@ class PtySerialLink:
         c = self._dec.counters
         return c.framing_errors + c.length_errors + c.unknown_type + c.field_errors
 
-    def start(self, sink: MessageSink) -> None:
-        self._sink = sink
-        self._rx_delay = DelayLine(self.faults.delay_ns, self._deliver_rx, "mock-rx-delay")
-        for target, name in ((self._rx_loop, "mock-rx"), (self._tx_loop, "mock-tx")):
-            t = threading.Thread(target=target, name=name, daemon=True)
-            t.start()
-            self._threads.append(t)
-
     def close(self) -> None:
-        self._stop.set()
-        with self._cond:
-            self._cond.notify()
-        if self._rx_delay is not None:
-            self._rx_delay.close()
-        for t in self._threads:
-            t.join(timeout=1.0)
+        self._stop_threads()
         for fd in (self.master, self._slave):
             with contextlib.suppress(OSError):
                 os.close(fd)
@@ -319,7 +329,7 @@ class PtySerialLink:
 # ------------------------------------------------------------------ CAN
 
 
-class CanBusLink:
+class CanBusLink(_ThreadedLink):
     """Board end of the CAN transport on a python-can bus, with a bit-rate model of its TX side."""
 
     def __init__(self, can_cfg: Mapping[str, Any], faults: LinkFaults, tx_queue_ms: float,
@@ -353,22 +363,8 @@ class CanBusLink:
         self._rx_delay: DelayLine | None = None
         self._frame_ns = {dlc: round(worst_case_frame_bits(dlc) * 1e9 / self.bitrate) for dlc in range(9)}
 
-    def start(self, sink: MessageSink) -> None:
-        self._sink = sink
-        self._rx_delay = DelayLine(self.faults.delay_ns, self._deliver_rx, "mock-rx-delay")
-        for target, name in ((self._rx_loop, "mock-rx"), (self._tx_loop, "mock-tx")):
-            t = threading.Thread(target=target, name=name, daemon=True)
-            t.start()
-            self._threads.append(t)
-
     def close(self) -> None:
-        self._stop.set()
-        with self._cond:
-            self._cond.notify()
-        if self._rx_delay is not None:
-            self._rx_delay.close()
-        for t in self._threads:
-            t.join(timeout=1.0)
+        self._stop_threads()
         self.io.shutdown()
 
     # board → host

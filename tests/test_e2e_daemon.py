@@ -231,8 +231,19 @@ def test_socket_floods_do_not_disturb_the_loop(tmp_path):
                 t.start()
             for t in threads:
                 t.join()
+        # the server reaps the flood's closed connections as it gets to them: until then a new
+        # client may be told there are too many (by design), so ask again briefly
+        end = time.monotonic() + 5.0
+        while True:
+            try:
+                with Client(sock, timeout_s=5) as c:
+                    after = c.request("status")
+                break
+            except CommandRefused as exc:
+                if exc.code != "too_many_clients" or time.monotonic() > end:
+                    raise
+                time.sleep(0.1)
         with Client(sock, timeout_s=5) as c:
-            after = c.request("status")
             assert after["state"] == "MAINTAIN", after["fault"]
             assert after["acquisition"]["lost"] == 0
             missed = after["loop_summary"]["missed_periods"] - before["loop_summary"]["missed_periods"]

@@ -153,8 +153,20 @@ class ControllerCore:
     def _reset_outer(self) -> None:
         """Reset the outer system's own state."""
 
+    # why ACTUATE is refused while still preheating (controllers that prime say what they wait for)
+    preheat_refusal = "actuate refused: not primed yet"
+
     def _allowed(self, command: Command) -> str | None:
-        raise NotImplementedError
+        """The priming rule: ARM from IDLE, ACTUATE from MAINTAIN. Controllers that differ override it."""
+        if command is Command.ARM:
+            return None if self.state is State.IDLE else f"arm refused: only from IDLE, state is {self.state.value}"
+        if command is Command.ACTUATE:
+            if self.state is State.MAINTAIN:
+                return None
+            if self.state is State.PREHEAT:
+                return self.preheat_refusal
+            return f"actuate refused: only from MAINTAIN, state is {self.state.value}"
+        return f"{command.value} refused"
 
     def _command(self, command: Command, k: int, transitions: list[Transition]) -> None:
         """Apply a valid command. The default handles RELEASE; subclasses handle ARM/ACTUATE."""

@@ -41,6 +41,7 @@ from smad.control.inverse_model import inverse_model
 
 class PrimingController(ControllerCore):
     name = "priming"
+    preheat_refusal = "actuate refused: not primed yet (PREHEAT, no resistance peak so far)"
 
     def _configure(self, cfg: Mapping[str, Any]) -> None:
         ctl = cfg["controller"]
@@ -75,17 +76,6 @@ class PrimingController(ControllerCore):
         self.stress_raw_mpa = math.nan   # Ψ's reading of the latest record, before the rise limiter
         self.guard_c = 0.0               # how much hotter than T̃ the wire may be (thermal guard)
         self._last_sample_k = -1        # period of the last record Ψ read
-
-    def _allowed(self, command: Command) -> str | None:
-        if command is Command.ARM:
-            return None if self.state is State.IDLE else f"arm refused: only from IDLE, state is {self.state.value}"
-        if command is Command.ACTUATE:
-            if self.state is State.MAINTAIN:
-                return None
-            if self.state is State.PREHEAT:
-                return "actuate refused: not primed yet (PREHEAT, no resistance peak so far)"
-            return f"actuate refused: only from MAINTAIN, state is {self.state.value}"
-        return f"{command.value} refused"
 
     def _command(self, command: Command, k: int, transitions: list[Transition]) -> None:
         if command is Command.ARM:

@@ -34,6 +34,8 @@ VARIANTS = ("half", "minus", "bangbang")
 class ProbingController(ControllerCore):
     """One of El Dib's three designs, chosen by `variant` ("half", "minus" or "bangbang")."""
 
+    preheat_refusal = "actuate refused: still probing for Mtn_duty"
+
     def __init__(self, cfg: Mapping[str, Any], variant: str) -> None:
         if variant not in VARIANTS:
             raise ValueError(f"probing variant must be one of {VARIANTS}, got {variant!r}")
@@ -70,17 +72,6 @@ class ProbingController(ControllerCore):
         self.ceiling_c = math.nan
         self.seg_records = 0
         self._arm_record = False
-
-    def _allowed(self, command: Command) -> str | None:
-        if command is Command.ARM:
-            return None if self.state is State.IDLE else f"arm refused: only from IDLE, state is {self.state.value}"
-        if command is Command.ACTUATE:
-            if self.state is State.MAINTAIN:
-                return None
-            if self.state is State.PREHEAT:
-                return "actuate refused: still probing for Mtn_duty"
-            return f"actuate refused: only from MAINTAIN, state is {self.state.value}"
-        return f"{command.value} refused"
 
     def _command(self, command: Command, k: int, transitions: list[Transition]) -> None:
         if command is Command.ARM:

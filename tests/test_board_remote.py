@@ -169,14 +169,18 @@ def test_failsafe_request_cuts_the_gate_within_a_tick() -> None:
         board.set_duty(k + 1, 1.0)
         board.set_duty(k + 2, 1.0)
         # latch 10 ms into period k+1 (full duty): the gate must go off there, not at the period end
-        t_req = epoch + (k + 1) * 40_000_000 + 10_000_000
-        while time.monotonic_ns() < t_req:
+        p_start_ns = epoch + (k + 1) * 40_000_000
+        while time.monotonic_ns() < p_start_ns + 10_000_000:
             time.sleep(0.0005)
+        t_sent_ns = time.monotonic_ns()     # the VM may oversleep: judge against when the request left
         board.failsafe("cut")
         s = _read_for(board, 0.25, keep_alive=False)
         period = s[(s["seq"] >= (k + 1) * 200) & (s["seq"] < (k + 2) * 200)]
         on = int(period["gate"].sum())
-        assert 45 <= on <= 65, on          # ~50 samples (10 ms) + request latency, rounded up to a tick
+        on_at_send = (t_sent_ns - p_start_ns) // 200_000
+        assert on_at_send < 150, "the request left too late in the period to judge the cut"
+        # the samples up to the request ran ON; the cut lands within 5 ms of link latency, rounded up to a tick
+        assert on_at_send <= on <= on_at_send + 25 + 2, (on, on_at_send)
         assert not s[s["seq"] >= (k + 2) * 200]["gate"].any()
 
 

@@ -110,7 +110,7 @@ rates:
 
 # ---------------------------------------------------------------- the controller
 controller:
-  name: priming                # priming | no-priming | probing-half | probing-minus | probing-bangbang
+  name: priming                # priming | priming-v2 | no-priming | probing-half | probing-minus | probing-bangbang
   model:                       # the controller's model of the wire (may differ from plant.*)
     wire:
       length_m: 0.283
@@ -155,6 +155,19 @@ controller:
   peak_search_margin_c: 30.0   # trg.R only counts within [f(min stress) - this, f(max stress) + this];
                                # no peak by the top of that window is a fault
   cooldown_margin_c: 2.0       # COOLDOWN -> IDLE once the estimate is this close to T_amb
+  priming_v2:                  # controller priming-v2 (smad/control/priming_v2.py): R closes the estimate
+    observer_tau_s: 0.6        # the (T~, unexplained heat) observer's double pole
+    cusum_drift_c: 0.35        # load-change detector: innovation per period that heat can explain ...
+    cusum_alarm_c: 1.2         # ... and the accumulated excess that is a load going on or off
+    settle_periods: 3          # after a load change: this many quiet periods ...
+    cool_min_s: 0.4            # ... and at least this long at the measuring duty ...
+    cool_max_s: 2.0            # ... (at most this long) before the peak is searched again
+    reprime_rate_c_s: 30.0     # T_ref ramp of that search (PREHEAT is preheat_rate_c_s)
+    max_stress_rate_mpa_s: 176.0   # fastest load change to survive (6.3.2.2: 176 MPa in about 1 s) ...
+    detect_periods: 2          # ... seen this many periods after it starts; with noise_margin_c ...
+    noise_margin_c: 1.0        # ... this gives T_buffer (t_buffer_c is not used by priming-v2)
+    inner_pole: 0.3            # C_inner's closed-loop pole, gives K_e (0 = deadbeat; k_e is not used)
+    coldest_ambient_c: -30.0   # the actuation ramp's power is checked against P_max down to this T_amb
   probing:                     # El Dib's probing controllers (6.2.1)
     duty_step: 0.01            # probing raises dc by this much ...
     step_s: 1.0                # ... every step_s

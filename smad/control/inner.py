@@ -46,6 +46,9 @@ class InnerLoop:
         self.a = math.exp(-dt_s * self.conductance_w_c / self.capacity_j_c)
         self.gain_w_c = self.conductance_w_c * (1.0 + k_e)   # K = hA (1 + K_e)
         self.temp_c = math.nan                               # T̃ at the start of the next period
+        # heat the model does not explain (W): 0 for the thesis's open-loop estimator; an observer
+        # (priming-v2) estimates it from R, and C_inner then supplies P − disturbance
+        self.disturbance_w = 0.0
 
     # ---- estimator
     def reset(self, temp_c: float) -> None:
@@ -54,7 +57,8 @@ class InnerLoop:
     def advance(self, power_w: float, tamb_c: float) -> None:
         """Propagate T̃ through one period with the mean power that period actually received."""
         a = self.a
-        self.temp_c = tamb_c + a * (self.temp_c - tamb_c) + (1.0 - a) * power_w / self.conductance_w_c
+        self.temp_c = tamb_c + a * (self.temp_c - tamb_c) + (1.0 - a) * (
+            power_w + self.disturbance_w) / self.conductance_w_c
 
     def on_window_temp_c(self, temp_start_c: float, power_on_w: float, on_fraction: float, tamb_c: float) -> float:
         """T̃ at the middle of a period's ON window (where R_sma of that period is measured).
@@ -64,7 +68,7 @@ class InnerLoop:
         """
         half_s = 0.5 * on_fraction * self.dt_s
         return temp_start_c + half_s * (
-            power_on_w - self.conductance_w_c * (temp_start_c - tamb_c)
+            power_on_w + self.disturbance_w - self.conductance_w_c * (temp_start_c - tamb_c)
         ) / self.capacity_j_c
 
     # ---- C_inner
@@ -73,7 +77,8 @@ class InnerLoop:
 
         I = hA·θ̃ is the PI's integrator state (see the module docstring), K·e its proportional part.
         """
-        p = self.conductance_w_c * (self.temp_c - tamb_c) + self.gain_w_c * (t_ref_c - self.temp_c)
+        p = (self.conductance_w_c * (self.temp_c - tamb_c) + self.gain_w_c * (t_ref_c - self.temp_c)
+             - self.disturbance_w)
         if p <= 0.0:
             return 0.0
         return self.power_limit_w if p > self.power_limit_w else p

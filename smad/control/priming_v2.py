@@ -1,0 +1,280 @@
+"""priming-v2: the thesis's priming controller with its estimate closed on the wire's resistance.
+
+Same sensors (R_sma from V_d and V_s, T_amb), same states and commands, same PREHEAT (80 °C/s ramp,
+predictive trg.R) and the same ACTUATE strategy (a 60 °C/s ramp), so t_AD compares priming quality.
+What changes is how MAINTAIN knows where the wire is (DESIGN.md §7, thesis chapter 8):
+
+1. **R as a thermometer, an observer on T̃.** Once the wire has passed its peak, its martensite
+   fraction is frozen (the reverse branch lies tens of °C lower), and on that frozen branch R is
+   linear in T: ≈5.4 mΩ/°C against ≈0.8 mΩ/MPa. The controller inverts its own model on that branch
+   (with c_scaling, σ̂ and ξ̂ from the detected peak, so the thermometer reads T̃_peak0 at R_peak) and
+   runs a two-state observer: T̃ and an unexplained heat P_d (W), placed as a double pole of time
+   constant `observer_tau_s`. P_d absorbs what the open-loop estimate of the thesis gets wrong: h off
+   by ±20 %, latent heat, another wire length, a supply the model does not know; C_inner then
+   supplies P − P_d. The wire is held T_buffer below the point where it would start to transform,
+   as measured by R, not as predicted by a model of h.
+2. **Load changes are detected, not inferred.** R cannot tell more stress from more heat at one
+   instant; the thesis resolves that with Ψ and the open-loop T̃. v2 uses the time scale instead:
+   heat moves the thermometer at most ~0.2 °C per period; a load going on or off (176 MPa in ≈1 s)
+   moves it ~1 °C per period. A two-sided CUSUM on the observer's innovation flags the change
+   within 2-3 periods. Then: the heat goes to the minimum measuring duty at once (a drop moves the
+   peak down at up to 48 °C/s), the observer is frozen while the load settles, and the peak is
+   searched again from below at `reprime_rate_c_s` (slower than PREHEAT: a sharper peak), which
+   re-anchors c_scaling, σ̂ and the thermometer at the new stress. The state stays MAINTAIN
+   (the wire is still primed or cooling toward it); the observable `phase_code` tells the
+   sub-phase (0 hold, 1 cool, 2 search) and every re-prime is logged as a transition.
+3. **T_buffer and K_e are derived, not tuned** (chapter 8, third point):
+       T_buffer = max|df/dσ| · σ̇_max · (detect + 1) periods + noise_margin_c
+   the distance the peak can move toward the wire before the heat is cut; and K_e from the inner
+   loop's closed-loop pole `inner_pole` (0 = deadbeat), checked against the power the actuation ramp
+   needs at the coldest ambient and the heaviest load.
+4. **V_s is fed forward** every period from the latest measured V_s (dc = R·P/V_s², 6.4), and the
+   observer's power input is V_s²/R of the period, so a sag is a known input, not a disturbance.
+
+Everything else (Ψ tables, thermal guard, peak detector) is inherited from PrimingController.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from smad.control.base import Command, State, Transition
+from smad.control.common import PeakDetector
+from smad.control.inner import InnerLoop
+from smad.control.priming import PrimingController
+
+HOLD, COOL, SEARCH = 0, 1, 2
+_PHASE_NAMES = {HOLD: "hold", COOL: "cool", SEARCH: "search"}
+
+
+class PrimingV2Controller(PrimingController):
+    name = "priming-v2"
+
+    def _configure(self, cfg: Mapping[str, Any]) -> None:
+        super()._configure(cfg)
+        v2 = cfg["controller"]["priming_v2"]
+        self.observer_tau_s = float(v2["observer_tau_s"])
+        self.cusum_drift_c = float(v2["cusum_drift_c"])
+        self.cusum_alarm_c = float(v2["cusum_alarm_c"])
+        self.settle_periods = int(v2["settle_periods"])
+        self.cool_min_s = float(v2["cool_min_s"])
+        self.cool_max_s = float(v2["cool_max_s"])
+        self.reprime_rate_c_s = float(v2["reprime_rate_c_s"])
+        self.max_stress_rate_mpa_s = float(v2["max_stress_rate_mpa_s"])
+        self.detect_periods = int(v2["detect_periods"])
+        self.noise_margin_c = float(v2["noise_margin_c"])
+        self.inner_pole = float(v2["inner_pole"])
+        self.coldest_ambient_c = float(v2["coldest_ambient_c"])
+        for key, value in (("observer_tau_s", self.observer_tau_s), ("cusum_alarm_c", self.cusum_alarm_c),
+                           ("reprime_rate_c_s", self.reprime_rate_c_s), ("cool_max_s", self.cool_max_s)):
+            if not value > 0.0:
+                raise ValueError(f"controller.priming_v2.{key} must be > 0, got {value}")
+        if not 0.0 <= self.inner_pole < 1.0:
+            raise ValueError(f"controller.priming_v2.inner_pole must be in [0, 1), got {self.inner_pole}")
+        if self.cool_min_s > self.cool_max_s or self.cusum_drift_c < 0.0 or self.settle_periods < 1:
+            raise ValueError("controller.priming_v2: need 0 <= cusum_drift_c, settle_periods >= 1 and "
+                             f"cool_min_s <= cool_max_s, got {v2}")
+        self._derive(cfg)
+
+    def _derive(self, cfg: Mapping[str, Any]) -> None:
+        """T_buffer from the fastest load change, K_e from the inner pole (module docstring, point 3)."""
+        inv = self.inverse
+        lo, hi = self.stress_lo_mpa, self.stress_hi_mpa
+        steps = 40
+        slope_c_mpa = max(
+            (inv.t_peak_c(lo + (i + 1) * (hi - lo) / steps) - inv.t_peak_c(lo + i * (hi - lo) / steps))
+            / ((hi - lo) / steps) for i in range(steps)
+        )
+        latency_s = (self.detect_periods + 1) * self.dt_s
+        self.t_buffer_c = slope_c_mpa * self.max_stress_rate_mpa_s * latency_s + self.noise_margin_c
+        a = self.inner.a
+        self.k_e = (1.0 - self.inner_pole) / (1.0 - a) - 1.0
+        # the actuation ramp at the coldest chamber and the heaviest load must fit under P_max
+        m = self.model
+        ramp_w = (m.conductance_w_c * (inv.t_peak_c(hi) - self.coldest_ambient_c)
+                  + m.heat_capacity_j_c * self.actuation_rate_c_s)
+        if ramp_w > self.power_limit_w:
+            raise ValueError(f"controller.power_limit_w {self.power_limit_w} W is below the {ramp_w:.1f} W the "
+                             "actuation ramp needs at the heaviest load and coldest chamber")
+        self.inner = InnerLoop(self.model, self.k_e, self.dt_s, self.power_limit_w)
+        # observer gains for a double pole p = exp(-dt/tau) of the (T̃, P_d) error dynamics
+        p = math.exp(-self.dt_s / self.observer_tau_s)
+        b = (1.0 - a) / m.conductance_w_c
+        self.gain_t = a + 1.0 - 2.0 * p                 # °C per °C of innovation
+        self.gain_p_w = (1.0 - p) ** 2 / b              # W per °C of innovation
+        self.derived = {"t_buffer_c": self.t_buffer_c, "k_e": self.k_e, "peak_slope_c_mpa": slope_c_mpa,
+                        "observer_gain_t": self.gain_t, "observer_gain_p_w_c": self.gain_p_w,
+                        "actuation_ramp_power_w": ramp_w}
+
+    def _reset_outer(self) -> None:
+        super()._reset_outer()
+        self.inner.disturbance_w = 0.0
+        self.phase = HOLD
+        self.t_r_c = math.nan            # the R thermometer of the latest record
+        self.innovation_c = math.nan     # t_r_c − T̃ at the ON window
+        self._last_innovation = math.nan
+        self.cusum_hi = self.cusum_lo = 0.0
+        self.quiet_periods = 0
+        self.phase_since_k = 0
+        self.reprimes = 0
+        self.observer_on = False
+
+    # ------------------------------------------------------------------ MAINTAIN
+    def _command(self, command: Command, k: int, transitions: list[Transition]) -> None:
+        if command is Command.ACTUATE:
+            self.phase = HOLD        # actuation ramps from wherever the re-prime had got to
+        super()._command(command, k, transitions)
+
+    def _enter_maintain(self, k: int, transitions: list[Transition]) -> None:
+        super()._enter_maintain(k, transitions)
+        self._anchor()
+
+    def _anchor(self) -> None:
+        """Start (or restart) the observer at the peak just found."""
+        self.phase = HOLD
+        self.cusum_hi = self.cusum_lo = 0.0
+        self.observer_on = True
+        self.t_ref_c = self.t_peak_c - self.t_buffer_c
+
+    def _outer(self, k: int, transitions: list[Transition]) -> None:
+        if self.state is State.MAINTAIN:
+            self._maintain_v2(k, transitions)
+        else:
+            super()._outer(k, transitions)
+
+    def _maintain_v2(self, k: int, transitions: list[Transition]) -> None:
+        if self.phase == SEARCH:
+            self._search(k, transitions)
+            return
+        if self.t_top_c > self.t_top_max_c:
+            self.t_top_max_c = self.t_top_c
+        self._observe()
+        if self.phase == HOLD:
+            if self._load_changed():
+                self._set_phase(COOL, k, transitions, "load change: heat cut, peak to be found again")
+                return
+            self.t_ref_c = self.t_peak_c - self.t_buffer_c
+        else:  # COOL: wait at the measuring duty until the load has settled
+            quiet = math.isfinite(self.innovation_c) and abs(self.innovation_c - self._last_innovation) < \
+                self.cusum_drift_c
+            self.quiet_periods = self.quiet_periods + 1 if quiet else 0
+            waited_s = (k - self.phase_since_k) * self.dt_s
+            if waited_s >= self.cool_max_s or (waited_s >= self.cool_min_s
+                                                and self.quiet_periods >= self.settle_periods):
+                self._start_search(k, transitions)
+
+    def _observe(self) -> None:
+        """The R thermometer and, while holding, the observer update (module docstring, point 1)."""
+        self._last_innovation = self.innovation_c
+        if not self.r_ohm > 0.0:
+            return
+        inv = self.inverse
+        r_model = self.r_ohm / self.c_scaling
+        self.r_old_ohm = r_model
+        t_r = _frozen_branch_temp_c(inv, r_model, self.stress_est_mpa, self.xi_est)
+        # beyond where the frozen branch meets the heating branch the wire is transforming: the
+        # thermometer cannot read that (R falls with T there), so it reads at least that point
+        t_resume = _resume_temp_c(inv, self.stress_est_mpa, self.xi_est)
+        if self.xi_est < 1.0 and t_r > t_resume:
+            t_r = t_resume
+        if inv.xi_heat(self.t_top_c, self.stress_est_mpa) < self.xi_est and self.phase == HOLD:
+            # the estimate itself says the wire went onto the heating branch: believe it (hotter)
+            t_r = max(t_r, self.t_on_c)
+        self.t_r_c = t_r
+        e = t_r - self.t_on_c
+        self.innovation_c = e
+        if self.phase != HOLD or not self.observer_on:
+            return
+        inner = self.inner
+        inner.temp_c += self.gain_t * e
+        inner.disturbance_w += self.gain_p_w * e
+        # the fraction only falls, and only where the (corrected) hottest point meets the heating branch
+        xi_top = inv.xi_heat(self.t_top_c + self.gain_t * e, self.stress_est_mpa)
+        if xi_top < self.xi_est:
+            self.xi_est = xi_top
+
+    def _load_changed(self) -> bool:
+        """Two-sided CUSUM on the innovation's change per period: the observer follows heat within
+        its time constant, so heat moves the innovation slowly; a load change moves it fast."""
+        e, e_prev = self.innovation_c, self._last_innovation
+        if not (math.isfinite(e) and math.isfinite(e_prev)):
+            return False
+        d = e - e_prev
+        drift = self.cusum_drift_c
+        self.cusum_hi = max(0.0, self.cusum_hi + d - drift)
+        self.cusum_lo = max(0.0, self.cusum_lo - d - drift)
+        return self.cusum_hi > self.cusum_alarm_c or self.cusum_lo > self.cusum_alarm_c
+
+    def _open_loop_duty(self) -> float | None:
+        # COOL: just enough ON time to keep measuring R (the core floors 0 < duty < min_duty to min_duty)
+        if self.state is State.MAINTAIN and self.phase == COOL:
+            return self.min_duty
+        return None
+
+    def _start_search(self, k: int, transitions: list[Transition]) -> None:
+        self._set_phase(SEARCH, k, transitions, "load settled: searching the peak again")
+        self.detector = PeakDetector(self.peak_window_c[0], self.predictive, self.lookahead)
+        self.t_top_max_c = -math.inf
+        self.t_ref_c = self.inner.temp_c
+
+    def _search(self, k: int, transitions: list[Transition]) -> None:
+        if self.t_top_c > self.t_top_max_c:
+            self.t_top_max_c = self.t_top_c
+        if self.detector.update(self.r_ohm, self.t_on_c):
+            self.reprimes += 1
+            self._enter_maintain(k, transitions)     # logs MAINTAIN -> MAINTAIN "trg.R" with the new peak
+            return
+        if self.t_ref_c > self.peak_window_c[1]:
+            self._fault_now(k, transitions, "re-prime found no resistance peak",
+                            {"t_ref_c": self.t_ref_c, "t_est_c": self.inner.temp_c,
+                             "limit_c": self.peak_window_c[1]})
+            return
+        self.t_ref_c += self.reprime_rate_c_s * self.dt_s
+
+    def _set_phase(self, phase: int, k: int, transitions: list[Transition], reason: str) -> None:
+        values = {"phase_from": float(self.phase), "phase_to": float(phase), "innovation_c": self.innovation_c,
+                  "cusum_hi_c": self.cusum_hi, "cusum_lo_c": self.cusum_lo, "t_est_c": self.inner.temp_c,
+                  "t_r_c": self.t_r_c, "disturbance_w": self.inner.disturbance_w}
+        transitions.append(self._transition_at(k, self.last_t_s + self.dt_s, self.state,
+                                               f"{_PHASE_NAMES[phase]}: {reason}", values))
+        self.phase = phase
+        self.phase_since_k = k
+        self.quiet_periods = 0
+        self.cusum_hi = self.cusum_lo = 0.0
+        if phase == COOL:
+            self.t_ref_c = self.inner.temp_c
+
+    def _observables(self) -> dict[str, float]:
+        obs = super()._observables()
+        obs["t_r_c"] = self.t_r_c
+        obs["innovation_c"] = self.innovation_c
+        obs["disturbance_w"] = self.inner.disturbance_w
+        obs["phase_code"] = float(self.phase) if self.state is State.MAINTAIN else math.nan
+        obs["reprimes"] = float(self.reprimes)
+        obs["t_buffer_c"] = self.t_buffer_c
+        return obs
+
+
+def _frozen_branch_temp_c(inv: Any, r_model_ohm: float, stress_mpa: float, xi_m: float) -> float:
+    """T at which a wire of frozen fraction ξ under σ has the (model-scale) resistance R: R is linear
+    in T at fixed ξ and σ (5.6-5.8)."""
+    m = inv.model
+    k = m.resistance_scale
+    r_t = m.dra_dt_ohm_c + xi_m * (m.drm_dt_ohm_c - m.dra_dt_ohm_c)
+    r_s = m.dra_dstress_ohm_mpa + xi_m * (m.drm_dstress_ohm_mpa - m.dra_dstress_ohm_mpa)
+    ra_at0 = m.r0a_ohm - m.t0a_c * m.dra_dt_ohm_c
+    rm_at0 = m.r0m_ohm - m.t0m_c * m.drm_dt_ohm_c
+    r_at0 = ra_at0 + xi_m * (rm_at0 - ra_at0) + stress_mpa * r_s
+    return (r_model_ohm / k - r_at0) / r_t
+
+
+def _resume_temp_c(inv: Any, stress_mpa: float, xi_m: float) -> float:
+    """Where the heating branch falls to ξ (transformation resumes): 5.12 solved for T."""
+    m = inv.model
+    xi = min(max(xi_m, 1e-9), 1.0 - 1e-9)
+    return m.b_c_per_mpa * stress_mpa + m.c_c + math.log(1.0 / xi - 1.0) / m.a_per_c
+
+
+__all__ = ["PrimingV2Controller"]

@@ -17,7 +17,8 @@ from smad.config import get
 
 # The CLI is built for every `smad` command, so the numpy-heavy modules are imported only when an
 # experiments command runs. These must match smad.experiments.conditions.CONDITIONS (tested).
-CONDITION_CHOICES = ("A", "B", "C")
+CONDITION_CHOICES = ("A", "B", "C", "R")
+THESIS_CONDITIONS = ("A", "B", "C")      # what `--condition all` runs; R (robustness) is asked for by name
 
 
 def _controller_names() -> tuple[str, ...]:
@@ -115,11 +116,11 @@ def _parse_controllers(text: str) -> list[str]:
 
 def _parse_conditions(text: str) -> list[str]:
     if text.lower() == "all":
-        return list(CONDITION_CHOICES)
+        return list(THESIS_CONDITIONS)
     conds = [c.strip().upper() for c in text.split(",") if c.strip()]
     bad = [c for c in conds if c not in CONDITION_CHOICES]
     if bad:
-        raise SystemExit(f"smad: unknown condition(s) {', '.join(bad)}; expected A, B, C or all")
+        raise SystemExit(f"smad: unknown condition(s) {', '.join(bad)}; expected A, B, C, R or all")
     return conds
 
 
@@ -220,14 +221,16 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
                    help="priming, no-priming, probing-half, probing-minus or probing-bangbang "
                    "(default: controller.name from the config, priming)")
     p.add_argument("--condition", choices=CONDITION_CHOICES, default="A",
-                   help="test condition of 7.3 (default A)")
+                   help="test condition of 7.3 (default A), or R: a plant drawn from the seed that "
+                   "disagrees with the controller's model (docs/experiments.md, robustness)")
     p.add_argument("--tamb-c", type=float, default=None,
                    help="chamber setpoint (default: environment.chamber.setpoint_c for A, the "
                    "door-closed fridge temperature for B and C)")
     p.add_argument("--stress-mpa", type=float, default=None,
                    help="(initial) wire stress, default the 2 lb load (~189 MPa; C: ~101 MPa)")
     p.add_argument("--final-stress-mpa", type=float, default=None,
-                   help="condition C: stress after the one-time change (default the other end of 101/277)")
+                   help="condition C: stress after the one-time change (default the other end of 101/277); "
+                   "condition R: a drop to this stress during maintenance (default none)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", metavar="FILE", default=None, help="write a Fig. 7.1-style PNG of the trial")
@@ -241,7 +244,11 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
         description="Run many trials (test conditions A, B, C of 7.3), write trials.csv, summary.json, "
         "comparison.md and Fig. 7.11/7.16/7.17/7.19/7.21/7.35-style PNGs.",
     )
-    c.add_argument("--condition", default="all", help="A, B, C, a comma list, or all (default all)")
+    c.add_argument("--condition", default="all",
+                   help="A, B, C, R, a comma list, or all = the thesis's A,B,C (default all). R is the "
+                   "robustness suite: each trial's plant disagrees with the controller's model (h +-20 %%, "
+                   "length 28.3-29.5 cm, V_s 9.5-11.5 V with ripple and sags, latent heat, ambient "
+                   "ramps, thermocouple staircase; settings 101/189/277 MPa and a 277->101 MPa drop)")
     c.add_argument("--controller", default="priming,no-priming",
                    help="comma-separated controllers (default priming,no-priming)")
     c.add_argument("--trials", type=int, default=10, help="trials per setting (default 10, as 7.3)")

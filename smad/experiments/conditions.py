@@ -7,6 +7,11 @@ B: sigma constant, the fridge running at its cold setpoint while the door is ope
    room-side temperature are plant config, environment.door).
 C: as B, plus one l2h (101 -> 277 MPa) or h2l (277 -> 101 MPa) load change at a random time during
    maintenance; the door has to be open while the weights go on or off, so an opening brackets it.
+R: robustness (not in the thesis): every trial draws a plant that disagrees with the controller's
+   model (ROBUST_RANGES: h, wire length, supply voltage and ripple, latent heat, thermocouple
+   staircase), at a chamber setpoint drawn from -30...30 C, with ambient ramps of 1.5 C/s and step
+   sags of the supply during maintenance. Settings: the three loads, and "drop": 277 -> 101 MPa
+   (176 MPa over the plant's 1 s change) at a random time during maintenance.
 
 Everything random about a trial (bang-bang phase, door timing, the time of the load change) is
 drawn from a numpy Generator seeded by the trial's seed, on a stream separate from the one the
@@ -15,6 +20,7 @@ simulation uses for noise, so a trial is a pure function of (config, spec).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -26,7 +32,7 @@ from smad.plant.material import WireModel
 
 LB_KG = 0.45359237
 
-CONDITIONS: tuple[str, ...] = ("A", "B", "C")
+CONDITIONS: tuple[str, ...] = ("A", "B", "C", "R")
 # 7.3: nominal ambient setpoints of condition A.
 TAMB_SETTINGS_C: tuple[float, ...] = (-30.0, -15.0, 0.0, 15.0, 30.0)
 # 7.3: 1, 2 or 3 lb in the 0.154 lb cage -> 101, 189, 277 MPa.
@@ -35,6 +41,21 @@ C_SCENARIOS: tuple[str, ...] = ("l2h", "h2l")
 
 # Stream tag mixed into the trial seed for the scenario draw; the simulation uses the bare seed.
 _SCENARIO_STREAM = 0x7E57
+_PLANT_STREAM = 0x9A17
+
+# Condition R: how far each true plant parameter is drawn from the controller's model (uniform).
+# The supply stays >= 9.5 V x the deepest sag (ROBUST_SAG_FACTOR) = 8.6 V, above the supervisor's 8 V.
+ROBUST_RANGES: dict[str, tuple[float, float]] = {
+    "plant.convection_h_w_m2c": (0.8, 1.2),              # x controller.model.convection_h_w_m2c
+    "plant.wire.length_m": (0.283, 0.295),
+    "chain.supply_v": (9.5, 11.5),
+    "chain.supply_ripple_v": (0.02, 0.25),
+    "plant.latent_heat_j_kg": (12000.0, 24000.0),
+    "environment.thermocouple_staircase_c": (0.3, 1.5),
+}
+ROBUST_TAMB_C = (-30.0, 30.0)
+ROBUST_RAMP_C_S = 1.5
+ROBUST_SAG_FACTOR = (0.90, 0.96)
 
 
 def nominal_wire(cfg: Mapping[str, Any]) -> WireModel:
@@ -66,6 +87,7 @@ class TrialSpec:
     final_stress_mpa: float | None = None    # condition C: the stress after the one-time change
     trial: int = 0                       # index within its setting
     faults: tuple[Any, ...] = ()         # smad.chain.faults.FaultSpec: injected faults (issue 7)
+    plant_overrides: tuple[tuple[str, float], ...] = ()   # condition R: (dotted config key, true value)
 
     @property
     def c_scenario(self) -> str | None:
@@ -80,6 +102,8 @@ class TrialSpec:
             return f"A/{self.tamb_c:+.0f}C/{stress_label(self.stress_mpa)}MPa"
         if self.condition == "B":
             return f"B/{stress_label(self.stress_mpa)}MPa"
+        if self.condition == "R":
+            return "R/drop" if self.final_stress_mpa is not None else f"R/{stress_label(self.stress_mpa)}MPa"
         return f"C/{self.c_scenario}"
 
 
@@ -92,6 +116,8 @@ class ScenarioDraw:
     chamber_phase: float
     door_openings: tuple[tuple[float, float], ...]
     stress_changes: tuple[tuple[float, float], ...]
+    ambient_ramps: tuple[tuple[float, float, float], ...] = ()
+    supply_steps: tuple[tuple[float, float, float], ...] = ()
 
     def to_scenario(self, faults: tuple[Any, ...] = ()) -> Any:
         from smad.sim.scenario import Scenario  # the simulator is only needed to run, not to plan
@@ -102,6 +128,8 @@ class ScenarioDraw:
             stress_changes=self.stress_changes,
             door_openings=self.door_openings,
             chamber_phase=self.chamber_phase,
+            ambient_ramps=self.ambient_ramps,
+            supply_steps=self.supply_steps,
             faults=tuple(faults),
         )
 
@@ -168,7 +196,50 @@ def draw_scenario(cfg: Mapping[str, Any], spec: TrialSpec, plan: TrialPlan) -> S
             spec.tamb_c, spec.stress_mpa, phase, tuple((float(a), float(b)) for a, b in doors),
             ((t_change_s, float(spec.final_stress_mpa)),),
         )
+    if spec.condition == "R":
+        return _draw_robust(cfg, spec, rng, phase, quiet_start_s, quiet_end_s, m0_s, span_s)
     raise ValueError(f"unknown condition {spec.condition!r}; expected one of {CONDITIONS}")
+
+
+def _segments(rng: np.random.Generator, t0_s: float, t1_s: float, n: int, length_s: tuple[float, float]
+              ) -> list[tuple[float, float]]:
+    """n non-overlapping (start, end) spans inside [t0, t1], one per equal slot."""
+    out = []
+    slot_s = (t1_s - t0_s) / max(n, 1)
+    for k in range(n):
+        dur = min(float(rng.uniform(*length_s)), 0.9 * slot_s)
+        start = t0_s + k * slot_s + float(rng.uniform(0.0, slot_s - dur))
+        out.append((start, start + dur))
+    return out
+
+
+def _draw_robust(cfg: Mapping[str, Any], spec: TrialSpec, rng: np.random.Generator, phase: float,
+                 quiet_start_s: float, quiet_end_s: float, m0_s: float, span_s: float) -> ScenarioDraw:
+    """Condition R's events: ambient ramps of +-1.5 C/s, supply sags, and for "drop" the 176 MPa drop."""
+    ramps = tuple(
+        (a, b, float(rng.choice((-1.0, 1.0))) * ROBUST_RAMP_C_S)
+        for a, b in _segments(rng, quiet_start_s, quiet_end_s, int(rng.integers(1, 3)), (3.0, 10.0))
+    )
+    sags = tuple(
+        (a, b, float(rng.uniform(*ROBUST_SAG_FACTOR)))
+        for a, b in _segments(rng, quiet_start_s, quiet_end_s, int(rng.integers(1, 3)), (0.5, 5.0))
+    )
+    changes: tuple[tuple[float, float], ...] = ()
+    if spec.final_stress_mpa is not None:
+        changes = ((float(m0_s + rng.uniform(0.25, 0.75) * span_s), float(spec.final_stress_mpa)),)
+    return ScenarioDraw(spec.tamb_c, spec.stress_mpa, phase, (), changes, ramps, sags)
+
+
+def robust_plant(cfg: Mapping[str, Any], seed: int) -> tuple[tuple[str, float], ...]:
+    """Condition R: the true plant of one trial, drawn from its seed (ROBUST_RANGES)."""
+    rng = np.random.default_rng([int(seed), _PLANT_STREAM])
+    out = []
+    for key, (lo, hi) in ROBUST_RANGES.items():
+        value = float(rng.uniform(lo, hi))
+        if key == "plant.convection_h_w_m2c":
+            value *= float(cfg["controller"]["model"]["convection_h_w_m2c"])
+        out.append((key, round(value, 6)))
+    return tuple(out)
 
 
 def door_closed_tamb_c(cfg: Mapping[str, Any]) -> float:
@@ -197,6 +268,8 @@ def condition_specs(
             continue
         if condition == "A":
             settings = [(t, s, None) for t in TAMB_SETTINGS_C for s in stresses]
+        elif condition == "R":
+            settings = [(math.nan, s, None) for s in stresses] + [(math.nan, stresses[-1], stresses[0])]
         elif condition == "B":
             settings = [(door_closed_tamb_c(cfg), s, None) for s in stresses]
         else:
@@ -204,15 +277,21 @@ def condition_specs(
             settings = [(door_closed_tamb_c(cfg), lo, hi), (door_closed_tamb_c(cfg), hi, lo)]
         for k, (tamb_c, stress_mpa, final) in enumerate(settings):
             for i in range(trials):
+                seed = derive_seed(base_seed, cond_key, k, i)
+                overrides: tuple[tuple[str, float], ...] = ()
+                if condition == "R":
+                    overrides = robust_plant(cfg, seed)
+                    tamb_c = float(np.random.default_rng([seed, _PLANT_STREAM, 1]).uniform(*ROBUST_TAMB_C))
                 specs.append(
                     TrialSpec(
                         condition=condition,
                         controller=controller,
                         tamb_c=float(tamb_c),
                         stress_mpa=float(stress_mpa),
-                        seed=derive_seed(base_seed, cond_key, k, i),
+                        seed=seed,
                         final_stress_mpa=None if final is None else float(final),
                         trial=i,
+                        plant_overrides=overrides,
                     )
                 )
     return specs
@@ -241,7 +320,8 @@ def single_spec(
     stresses = stress_settings_mpa(cfg)
     if tamb_c is None:
         tamb_c = (
-            float(cfg["environment"]["chamber"]["setpoint_c"]) if condition == "A" else door_closed_tamb_c(cfg)
+            float(cfg["environment"]["chamber"]["setpoint_c"]) if condition in ("A", "R")
+            else door_closed_tamb_c(cfg)
         )
     if stress_mpa is None:
         stress_mpa = stresses[1] if condition != "C" else stresses[0]
@@ -249,14 +329,17 @@ def single_spec(
         # The other end of the thesis's stress range: l2h from a low start, h2l from a high one.
         final_stress_mpa = stresses[-1] if stress_mpa <= stresses[1] else stresses[0]
     spec = TrialSpec(condition, controller, float(tamb_c), float(stress_mpa), int(seed))
-    if condition == "C":
-        spec = replace(spec, final_stress_mpa=float(final_stress_mpa))  # type: ignore[arg-type]
+    if condition in ("C", "R") and final_stress_mpa is not None:
+        spec = replace(spec, final_stress_mpa=float(final_stress_mpa))
+    if condition == "R":
+        spec = replace(spec, plant_overrides=robust_plant(cfg, seed))
     return spec
 
 
 __all__ = [
     "ADDED_MASS_LB",
     "CONDITIONS",
+    "ROBUST_RANGES",
     "C_SCENARIOS",
     "TAMB_SETTINGS_C",
     "ScenarioDraw",
@@ -266,6 +349,7 @@ __all__ = [
     "derive_seed",
     "door_closed_tamb_c",
     "draw_scenario",
+    "robust_plant",
     "nominal_wire",
     "single_spec",
     "stress_label",

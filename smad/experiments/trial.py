@@ -179,11 +179,47 @@ def spec_fields(spec: TrialSpec, draw: ScenarioDraw) -> dict[str, Any]:
         "seed": spec.seed,
         "chamber_phase": draw.chamber_phase,
         "door_openings": [list(d) for d in draw.door_openings],
-    }
+    } | _robust_fields(spec, draw)
+
+
+def _robust_fields(spec: TrialSpec, draw: ScenarioDraw) -> dict[str, Any]:
+    """Condition R: the plant and events the trial drew (so a bad trial can be rerun and read)."""
+    if spec.condition != "R":
+        return {}
+    out: dict[str, Any] = {f"true_{k.rsplit('.', 1)[-1]}": v for k, v in spec.plant_overrides}
+    out["ambient_ramps"] = [list(r) for r in draw.ambient_ramps]
+    out["supply_sags"] = [list(r) for r in draw.supply_steps]
+    if draw.stress_changes:
+        out["stress_change_t_s"] = draw.stress_changes[0][0]
+    return out
+
+
+def trial_config(cfg: Mapping[str, Any], spec: TrialSpec) -> Mapping[str, Any]:
+    """The config a trial's plant runs on: cfg, with condition R's drawn plant (if any) over it."""
+    if not spec.plant_overrides:
+        return cfg
+    from smad.config import with_overrides
+
+    return with_overrides(cfg, dict(spec.plant_overrides))
 
 
 def simulate_trials(cfg: Mapping[str, Any], specs: Sequence[TrialSpec]) -> list[TrialRun]:
-    """Run trials in lockstep (one numpy batch per PWM period); each depends on its own spec only."""
+    """Run trials in lockstep (one numpy batch per PWM period); each depends on its own spec only.
+
+    Trials whose plant differs (condition R) cannot share a batch (the plant's parameters are the
+    batch's): they run as batches of their own, in the order given."""
+    groups: dict[tuple[tuple[str, float], ...], list[int]] = {}
+    for i, spec in enumerate(specs):
+        groups.setdefault(spec.plant_overrides, []).append(i)
+    runs: list[TrialRun | None] = [None] * len(specs)
+    for overrides, idx in groups.items():
+        group_cfg = trial_config(cfg, specs[idx[0]])
+        for i, run in zip(idx, _simulate_batch(group_cfg, [specs[i] for i in idx]), strict=True):
+            runs[i] = run
+    return [r for r in runs if r is not None]
+
+
+def _simulate_batch(cfg: Mapping[str, Any], specs: Sequence[TrialSpec]) -> list[TrialRun]:
     from smad.control.registry import make_controller
     from smad.sim.fault_report import fault_outcomes
     from smad.sim.loop import TrialInput, simulate_many

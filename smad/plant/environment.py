@@ -28,7 +28,7 @@ class Ambient:
         setpoint_c: float,
         chamber_phase: float,
         door_openings: Sequence[tuple[float, float]] = (),
-        ramp_c_s: float = 0.0,
+        ramps: Sequence[tuple[float, float, float]] = (),
     ) -> None:
         chamber, door = env["chamber"], env["door"]
         self.setpoint_c = setpoint_c
@@ -41,15 +41,21 @@ class Ambient:
         self.rate_limit_c_s = door["rate_limit_c_s"]
         self.open_temp_c = door["open_temp_c"]
         self.tau_s = door["open_time_constant_s"]
-        self.ramp_c_s = ramp_c_s
+        self.ramps = tuple((float(a), float(b), float(r)) for a, b, r in ramps)
         self.temp_c = self.chamber_c(0.0)
 
+    def ramp_offset_c(self, t_s: float) -> float:
+        """The ambient drift of the robustness runs: (t_start_s, t_end_s, rate_c_s) segments, each
+        holding its end value after it (a chamber re-regulating at another point, a warm draught)."""
+        return sum(rate * min(max(t_s - t0, 0.0), t1 - t0) for t0, t1, rate in self.ramps)
+
     def chamber_c(self, t_s: float) -> float:
+        drift = self.ramp_offset_c(t_s) if self.ramps else 0.0
         if self.static:
-            return self.setpoint_c + (2.0 * self.phase - 1.0) * 0.5 * self.band_c + self.ramp_c_s * t_s
+            return self.setpoint_c + (2.0 * self.phase - 1.0) * 0.5 * self.band_c + drift
         x = (t_s / self.cycle_s + self.phase) % 1.0
         tri = 4.0 * x - 1.0 if x < 0.5 else 3.0 - 4.0 * x  # -1..1
-        return self.setpoint_c + self.band_c * tri + self.ramp_c_s * t_s
+        return self.setpoint_c + self.band_c * tri + drift
 
     def door_open(self, t_s: float) -> bool:
         return any(t0 <= t_s < t1 for t0, t1 in self.door_openings)

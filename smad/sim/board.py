@@ -76,7 +76,7 @@ class EmulatedBoards:
             env_ss, chain_ss, pwm_ss = np.random.SeedSequence(seed).spawn(3)
             self.ambients.append(Ambient(
                 cfg["environment"], scenario.tamb_c, scenario.chamber_phase, scenario.door_openings,
-                scenario.ambient_ramp_c_s,
+                scenario.ambient_ramps,
             ))
             self.loads.append(Load(
                 scenario.stress_mpa * to_true, [(t, s * to_true) for t, s in scenario.stress_changes],
@@ -100,6 +100,8 @@ class EmulatedBoards:
         self._sample_idx = np.arange(self.samples_per_period, dtype=np.uint64)
         self._t_us_step = np.uint64(round(self.dt_s * 1e6))
         self.any_faults = any(s.faults for s in scenarios)
+        self.supply_steps = [s.supply_steps for s in scenarios]
+        self.any_supply_steps = any(self.supply_steps)
 
     @property
     def t_s(self) -> float:
@@ -119,6 +121,8 @@ class EmulatedBoards:
         h_factor = np.array([c.advance(self.period_s) for c in self.convection])
         ticks_on = np.array([p.ticks_on(d) for p, d in zip(self.pwms, duties, strict=True)])
         emf = np.array([front.supply_emf(f) for f in faults]) if self.any_faults else np.full(rows, front.supply_v)
+        if self.any_supply_steps:
+            emf = emf * np.array([_supply_factor(steps, mid) for steps in self.supply_steps])
         conducting = (
             np.array([not ({"wire_break", "wire_short"} & f) for f in faults]) if self.any_faults else True
         )
@@ -133,6 +137,15 @@ class EmulatedBoards:
         front.sample(blocks, t0, ticks_on, r, emf, tamb, displacement_mm, faults if self.any_faults else None)
         self.period_index += 1
         return blocks, PeriodTruthRows(wire, tamb, ticks_on, faults)
+
+
+def _supply_factor(steps: Sequence[tuple[float, float, float]], t_s: float) -> float:
+    """The supply's EMF relative to nominal at t_s: the product of the sags active then."""
+    factor = 1.0
+    for t0, t1, f in steps:
+        if t0 <= t_s < t1:
+            factor *= f
+    return factor
 
 
 class EmulatedBoard:

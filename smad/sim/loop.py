@@ -20,7 +20,7 @@ import numpy as np
 from smad.board.samples import SAMPLE_DTYPE
 from smad.control.base import Command, Controller, Transition
 from smad.processing.processor import DataProcessor
-from smad.runtime.pipeline import HEALTHY, CommandResult, ControlPipeline
+from smad.runtime.pipeline import HEALTHY, CommandResult, ControlPipeline, HoldCommand
 from smad.runtime.supervisor import Fault, LoopHealth
 from smad.sim.board import EmulatedBoards
 from smad.sim.scenario import Scenario
@@ -67,7 +67,7 @@ class TrialInput:
     scenario: Scenario
     seed: int
     duration_s: float
-    commands: Sequence[tuple[float, Command | str]] = ()
+    commands: Sequence[tuple[float, Command | str | HoldCommand]] = ()
 
 
 def control_cutoff_samples(cfg: Mapping[str, Any]) -> int:
@@ -77,14 +77,18 @@ def control_cutoff_samples(cfg: Mapping[str, Any]) -> int:
     return max(1, n - lead)
 
 
+def _command(c: Command | str | HoldCommand) -> str | HoldCommand:
+    # a HoldCommand (duty-hold) passes as itself: it carries its duty and seconds
+    return c.value if isinstance(c, Command) else c if isinstance(c, HoldCommand) else str(c)
+
+
 class _Trial:
     """Bookkeeping of one trial inside a lockstep batch."""
 
     def __init__(self, cfg: Mapping[str, Any], trial: TrialInput, n_periods: int, keep_samples: bool) -> None:
         self.pipeline = ControlPipeline(cfg, trial.controller)
         self.n_periods = n_periods
-        self.pending = sorted(((t, c.value if isinstance(c, Command) else str(c)) for t, c in trial.commands),
-                              key=lambda x: x[0])
+        self.pending = sorted(((t, _command(c)) for t, c in trial.commands), key=lambda x: x[0])
         self.ci = 0
         self.duty = 0.0
         self.last_sample_t_s = 0.0
@@ -96,7 +100,7 @@ class _Trial:
         self.governor = np.zeros(n_periods, dtype=bool)
         self.samples: list[np.ndarray] | None = [] if keep_samples else None
 
-    def due(self, t_control: float) -> list[str]:
+    def due(self, t_control: float) -> list[str | HoldCommand]:
         out = []
         while self.ci < len(self.pending) and self.pending[self.ci][0] <= t_control:
             out.append(self.pending[self.ci][1])
@@ -192,7 +196,7 @@ def simulate(
     *,
     seed: int,
     duration_s: float,
-    commands: Sequence[tuple[float, Command | str]] = (),
+    commands: Sequence[tuple[float, Command | str | HoldCommand]] = (),
     progress: Callable[[int, int], None] | None = None,
     keep_samples: bool = False,
 ) -> SimResult:

@@ -16,7 +16,9 @@ class Scenario:
     stress_changes: tuple[tuple[float, float], ...] = ()   # (t_start_s, new_stress_mpa), ramped
     door_openings: tuple[tuple[float, float], ...] = ()    # (t_open_s, t_close_s)
     chamber_phase: float = 0.0                             # bang-bang phase, 0..1
-    ambient_ramp_c_s: float = 0.0                          # a steady drift on top (robustness runs)
+    # robustness runs (condition R): the plant disagreeing with the controller's model
+    ambient_ramps: tuple[tuple[float, float, float], ...] = ()   # (t_start_s, t_end_s, rate_c_s)
+    supply_steps: tuple[tuple[float, float, float], ...] = ()    # (t_start_s, t_end_s, factor): V_s sags
     faults: tuple[FaultSpec, ...] = field(default_factory=tuple)
 
 

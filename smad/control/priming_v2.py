@@ -135,6 +135,7 @@ class PrimingV2Controller(PrimingController):
         """Start (or restart) the observer at the peak just found."""
         self.phase = HOLD
         self.cusum_hi = self.cusum_lo = 0.0
+        self.innovation_c = self._last_innovation = math.nan   # the thermometer was re-anchored
         self.observer_on = True
         self.t_ref_c = self.t_peak_c - self.t_buffer_c
 
@@ -188,10 +189,15 @@ class PrimingV2Controller(PrimingController):
         if self.phase != HOLD or not self.observer_on:
             return
         inner = self.inner
-        inner.temp_c += self.gain_t * e
+        correction_c = self.gain_t * e
+        if t_r > self.t_peak_c - 0.5 * self.t_buffer_c and e > 0.0:
+            # half the buffer gone: believe the thermometer at once, so C_inner cuts the heat now
+            # instead of over the observer's time constant (a convection lull heats ~1 °C per 0.1 s)
+            correction_c = e
+        inner.temp_c += correction_c
         inner.disturbance_w += self.gain_p_w * e
         # the fraction only falls, and only where the (corrected) hottest point meets the heating branch
-        xi_top = inv.xi_heat(self.t_top_c + self.gain_t * e, self.stress_est_mpa)
+        xi_top = inv.xi_heat(self.t_top_c + correction_c, self.stress_est_mpa)
         if xi_top < self.xi_est:
             self.xi_est = xi_top
 
@@ -243,6 +249,7 @@ class PrimingV2Controller(PrimingController):
         self.phase_since_k = k
         self.quiet_periods = 0
         self.cusum_hi = self.cusum_lo = 0.0
+        self._last_innovation = math.nan
         if phase == COOL:
             self.t_ref_c = self.inner.temp_c
 

@@ -1,4 +1,4 @@
-"""`smad status|arm|actuate|release|fault-clear|set|record|shutdown|watch`: talk to a running daemon.
+"""`smad status|arm|actuate|release|fault-clear|duty-hold|set|record|shutdown|watch`: talk to a running daemon.
 
 Every command connects to the daemon's Unix socket, sends one request and prints the answer.
 A refused command changed nothing; the exit code says why (see EXIT_CODES).
@@ -19,6 +19,29 @@ from smad.daemon.client import Client, ClientError
 from smad.daemon.core import CommandError, validate_args
 from smad.daemon.paths import client_socket_candidates
 
+DUTY_HOLD_HELP = """\
+Hold an open-loop PWM duty for SECONDS, then go back to duty 0: the bench tool behind
+`smad identify plan` (phase A of the thesis's identification trials, 5.3). The controller
+stays IDLE meanwhile; the safety supervisor and the I2t governor stay active: any fault
+latches FAULT, ends the hold and cuts the duty to 0 in the same period.
+
+  smad duty-hold 0.12 60     12 % for 60 s (DUTY is a fraction 0..1 ...)
+  smad duty-hold 12% 60      ... or a percentage with %
+  smad status                shows the hold: duty, time left, periods the governor cut
+  smad release               ends a running hold early (duty 0 from the next period)
+
+The hold starts at the next PWM period; the reply gives its start and end on the board
+clock (t0_s, end_t_s: the t_s column of a recording). Record it with `smad record start`
+first: the recording marks it with hold-start and hold-end events.
+
+Refused, and nothing changes, when the daemon is not IDLE (armed, primed, cooling down, in
+FAULT, or another hold running), when DUTY is below rates.min_duty, when the power predicted
+from the last measured V_s and R_sma exceeds controller.power_limit_w or the I2t budget
+(supervisor.sustained_power_max_w over supervisor.energy_window_s), or when SECONDS is
+outside one PWM period (0.04 s) .. 600 s.
+
+"""
+
 EXIT_CODES = """\
 exit codes:
   0  done
@@ -33,13 +56,14 @@ exit codes:
 SIMPLE_COMMANDS: dict[str, str] = {
     "arm": "start priming: IDLE -> PREHEAT -> MAINTAIN (the wire is held just below T_peak)",
     "actuate": "actuate now: MAINTAIN (or IDLE for no-priming) -> ACTUATE",
-    "release": "stop heating: any heating state -> COOLDOWN (duty 0)",
+    "release": "stop heating: any heating state -> COOLDOWN (duty 0); also ends a duty-hold",
     "fault-clear": "clear a latched FAULT: FAULT -> IDLE (only once the cause is gone)",
     "shutdown": "stop the daemon: PWM off, recording closed, process exits",
 }
 
 
-def _connection_args(parser: argparse.ArgumentParser) -> None:
+def connection_args(parser: argparse.ArgumentParser) -> None:
+    """--socket and --timeout, for every command that talks to the daemon (also smad identify plan)."""
     conn = parser.add_argument_group("connection")
     conn.add_argument("--socket", metavar="PATH", default=None,
                       help="daemon socket (default: daemon.socket_path, $SMAD_SOCKET, standard paths)")
@@ -51,7 +75,7 @@ def _add(sub: argparse._SubParsersAction, name: str, help_text: str, common: arg
          func: Callable[[argparse.Namespace], int]) -> argparse.ArgumentParser:
     parser = sub.add_parser(name, parents=[common], help=help_text, description=help_text,
                             epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter)
-    _connection_args(parser)
+    connection_args(parser)
     parser.add_argument("--json", action="store_true", help="print the daemon's reply as JSON")
     parser.set_defaults(func=func)
     return parser
@@ -64,6 +88,14 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
     set_parser = _add(sub, "set", "change one runtime parameter, e.g. smad set controller.t_buffer_c=4",
                       common, _set)
     set_parser.add_argument("assignment", metavar="KEY=VALUE", help="dotted config key and new value")
+    hold = sub.add_parser("duty-hold", parents=[common], help="open-loop duty for N seconds, then 0 (from IDLE)",
+                          description=DUTY_HOLD_HELP, epilog=EXIT_CODES,
+                          formatter_class=argparse.RawDescriptionHelpFormatter)
+    connection_args(hold)
+    hold.add_argument("--json", action="store_true", help="print the daemon's reply as JSON")
+    hold.add_argument("duty", metavar="DUTY", help="duty as a fraction 0..1 (0.12) or a percentage (12%%)")
+    hold.add_argument("seconds", metavar="SECONDS", type=float, help="how long to hold it")
+    hold.set_defaults(func=_duty_hold)
     record = group(sub, "record", "start or stop an HDF5 recording in the daemon")
     start = _add(record, "start", "start recording (raw 5 kHz samples, 25 Hz records, events)",
                  common, _record_start)
@@ -78,7 +110,8 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
 # ------------------------------------------------------------------------------------ plumbing
 
 
-def _client(args: argparse.Namespace) -> Client:
+def client_from_args(args: argparse.Namespace) -> Client:
+    """A Client (not yet connected) for --socket/--timeout and the config's daemon.* keys."""
     cfg = config_from_args(args)
     timeout = args.timeout if args.timeout is not None else float(cfg["daemon"]["client_timeout_s"])
     if args.socket:
@@ -94,7 +127,7 @@ def _run(args: argparse.Namespace, cmd: str, cmd_args: dict[str, Any],
         print(f"smad {cmd}: {exc.message}", file=sys.stderr)
         return 2
     try:
-        with _client(args) as client:
+        with client_from_args(args) as client:
             result = client.request(cmd, cmd_args)
     except ClientError as exc:
         print(f"smad {cmd}: {exc}", file=sys.stderr)
@@ -135,6 +168,36 @@ def _set(args: argparse.Namespace) -> int:
         print(f"smad set: {exc}", file=sys.stderr)
         return 2
     return _run(args, "set", {"key": key, "value": value}, _show_result(f"set {key}"))
+
+
+def parse_duty(text: str) -> float:
+    """DUTY on the command line: a fraction (0.12) or a percentage (12%); ValueError names the input."""
+    raw = text.strip()
+    try:
+        value = float(raw[:-1]) / 100.0 if raw.endswith("%") else float(raw)
+    except ValueError:
+        raise ValueError(f"DUTY {text!r} is not a number: give a fraction (0.12) or a percentage (12%)") from None
+    if not (math.isfinite(value) and 0.0 <= value <= 1.0):
+        hint = f" (did you mean {raw}%?)" if not raw.endswith("%") and 1.0 < value <= 100.0 else ""
+        raise ValueError(f"DUTY {text!r} is outside 0..1 (0 %..100 %){hint}")
+    return value
+
+
+def _duty_hold(args: argparse.Namespace) -> int:
+    try:
+        duty = parse_duty(args.duty)
+    except ValueError as exc:
+        print(f"smad duty-hold: {exc}", file=sys.stderr)
+        return 2
+
+    def show(result: dict[str, Any]) -> None:
+        hold = result.get("hold") or {}
+        t0, t1 = hold.get("t0_s"), hold.get("end_t_s")
+        held = t1 - t0 if isinstance(t0, (int, float)) and isinstance(t1, (int, float)) else None
+        print(f"duty-hold: ok  {100 * duty:.2f} % for {_num(held, '.2f', ' s')}, "
+              f"t = {_num(t0, '.2f')} .. {_num(t1, '.2f')} s on the board clock"
+              + (f"; recording {result['recording']}" if result.get("recording") else "; not recording"))
+    return _run(args, "duty-hold", {"duty": duty, "seconds": args.seconds}, show)
 
 
 def _record_start(args: argparse.Namespace) -> int:
@@ -187,6 +250,15 @@ def panel(state: Mapping[str, Any], api: Mapping[str, Any] | None = None) -> lis
             f"   compute mean/max {_num(summary.get('compute_mean_us'), '.0f')}"
             f"/{_num(summary.get('compute_max_us'), '.0f')} µs"
         )
+    hold = s.get("hold")
+    if isinstance(hold, Mapping):
+        duty_h = hold.get("duty")
+        lines.append(
+            f"hold    duty-hold {_num(duty_h * 100 if isinstance(duty_h, (int, float)) else None, '.2f', ' %')}"
+            f"   {_num(hold.get('remaining_s'), '.1f', ' s')} left of {_num(hold.get('seconds'), 'g', ' s')}"
+            f"   until t {_num(hold.get('end_t_s'), '.2f', ' s')}"
+            f"   governor cut {_num(hold.get('governed_periods'), 'd')} periods   (smad release ends it)"
+        )
     if s.get("fault"):
         lines.append(f"FAULT   {s['fault']}")
     if s.get("recording"):
@@ -213,6 +285,7 @@ def one_line(msg: Mapping[str, Any]) -> str:
         f" Tamb={_num(s.get('tamb_c'), '.2f')}C R={_num(s.get('resistance_ohm'), '.4f')}ohm"
         f" T~={_num(s.get('t_est_c'), '.2f')}C Tref={_num(s.get('t_ref_c'), '.2f')}C"
         f" duty={_num(duty, '.4f')} dropped={msg.get('dropped', 0)}"
+        + (f" HOLD={_num(s['hold'].get('remaining_s'), '.1f')}s" if isinstance(s.get("hold"), Mapping) else "")
         + (f" FAULT={s['fault']}" if s.get("fault") else "")
     )
 
@@ -233,7 +306,7 @@ def _watch(args: argparse.Namespace, out: IO[str] | None = None) -> int:
     shown = 0
     drawn_lines = 0
     try:
-        with _client(args) as client:
+        with client_from_args(args) as client:
             for i, msg in enumerate(client.subscribe(idle_timeout_s=max(client.timeout_s, 2.0))):
                 if i % every:
                     continue
@@ -258,4 +331,4 @@ def _watch(args: argparse.Namespace, out: IO[str] | None = None) -> int:
     return 0
 
 
-__all__ = ["EXIT_CODES", "one_line", "panel", "register"]
+__all__ = ["EXIT_CODES", "client_from_args", "connection_args", "one_line", "panel", "parse_duty", "register"]

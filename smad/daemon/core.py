@@ -30,8 +30,8 @@ class CommandError(Exception):
 
 
 # Error codes. The runtime raises the first four; the server produces the rest itself.
-WRONG_STATE = "wrong_state"          # e.g. actuate while IDLE, arm while FAULT
-BAD_VALUE = "bad_value"              # a set/record value the core rejects (unknown key, out of range)
+WRONG_STATE = "wrong_state"          # e.g. actuate while IDLE, arm while FAULT, duty-hold while armed
+BAD_VALUE = "bad_value"              # a set/record/duty-hold value the core rejects (unknown key, out of range)
 BAD_REQUEST = "bad_request"          # malformed JSON, wrong types, unexpected arguments
 UNKNOWN_COMMAND = "unknown_command"
 LINE_TOO_LONG = "line_too_long"      # then the server drops the connection
@@ -49,6 +49,8 @@ CORE_COMMANDS: dict[str, tuple[frozenset[str], frozenset[str]]] = {
     "set": (frozenset({"key", "value"}), frozenset()),
     "record-start": (frozenset(), frozenset({"label"})),
     "record-stop": (frozenset(), frozenset()),
+    # open-loop duty (0..1) for `seconds`, then 0, from IDLE only; `release` ends it early
+    "duty-hold": (frozenset({"duty", "seconds"}), frozenset()),
     "shutdown": (frozenset(), frozenset()),
 }
 # Handled by the server itself ("status" is answered from DaemonCore.status()).
@@ -94,6 +96,16 @@ def validate_args(name: str, args: Any) -> dict[str, Any]:
             raise CommandError(
                 BAD_REQUEST, f"set {key}: value must be a number, bool, string or list of numbers"
             )
+    if name == "duty-hold":
+        for key in ("duty", "seconds"):
+            value = args[key]
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise CommandError(BAD_REQUEST, f"duty-hold: '{key}' must be a finite number, got {value!r:.40}")
+        if not 0.0 <= args["duty"] <= 1.0:
+            raise CommandError(BAD_REQUEST, f"duty-hold: 'duty' is a fraction in [0, 1] (12 % is 0.12), "
+                               f"got {args['duty']!r}")
+        if not args["seconds"] > 0.0:
+            raise CommandError(BAD_REQUEST, f"duty-hold: 'seconds' must be > 0, got {args['seconds']!r}")
     if name == "record-start" and "label" in args:
         label = args["label"]
         if not isinstance(label, str) or not LABEL_PATTERN.fullmatch(label):
@@ -166,6 +178,10 @@ class PublishedState(TypedDict, total=False):
     recording: str | None        # path of the file being recorded, None when not recording
     loop: LoopStats
     governor_active: bool
+    # a running duty-hold (duty, seconds, periods, t0_s, end_t_s, remaining_s, governed_periods), else
+    # None; last_hold is the most recent finished one, with "ended" (done | release | fault: NAME)
+    hold: dict[str, Any] | None
+    last_hold: dict[str, Any] | None
 
 
 class DaemonCore(Protocol):

@@ -216,9 +216,12 @@ def _segments(rng: np.random.Generator, t0_s: float, t1_s: float, n: int, length
 def _draw_robust(cfg: Mapping[str, Any], spec: TrialSpec, rng: np.random.Generator, phase: float,
                  quiet_start_s: float, quiet_end_s: float, m0_s: float, span_s: float) -> ScenarioDraw:
     """Condition R's events: ambient ramps of +-1.5 C/s, supply sags, and for "drop" the 176 MPa drop."""
+    # the first ramp heads toward the middle of the chamber's range and a second one comes back, so
+    # T_amb stays inside what the thermocouple channel reads (a ramp to -45 C is a sensor fault)
+    toward_middle = 1.0 if spec.tamb_c < 0.0 else -1.0
     ramps = tuple(
-        (a, b, float(rng.choice((-1.0, 1.0))) * ROBUST_RAMP_C_S)
-        for a, b in _segments(rng, quiet_start_s, quiet_end_s, int(rng.integers(1, 3)), (3.0, 10.0))
+        (a, b, toward_middle * (-1.0) ** j * ROBUST_RAMP_C_S)
+        for j, (a, b) in enumerate(_segments(rng, quiet_start_s, quiet_end_s, int(rng.integers(1, 3)), (3.0, 10.0)))
     )
     sags = tuple(
         (a, b, float(rng.uniform(*ROBUST_SAG_FACTOR)))
@@ -339,8 +342,8 @@ def single_spec(
 __all__ = [
     "ADDED_MASS_LB",
     "CONDITIONS",
-    "ROBUST_RANGES",
     "C_SCENARIOS",
+    "ROBUST_RANGES",
     "TAMB_SETTINGS_C",
     "ScenarioDraw",
     "TrialSpec",
@@ -349,8 +352,8 @@ __all__ = [
     "derive_seed",
     "door_closed_tamb_c",
     "draw_scenario",
-    "robust_plant",
     "nominal_wire",
+    "robust_plant",
     "single_spec",
     "stress_label",
     "stress_settings_mpa",

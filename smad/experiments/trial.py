@@ -212,7 +212,7 @@ def simulate_trials(cfg: Mapping[str, Any], specs: Sequence[TrialSpec]) -> list[
     for i, spec in enumerate(specs):
         groups.setdefault(spec.plant_overrides, []).append(i)
     runs: list[TrialRun | None] = [None] * len(specs)
-    for overrides, idx in groups.items():
+    for _overrides, idx in groups.items():
         group_cfg = trial_config(cfg, specs[idx[0]])
         for i, run in zip(idx, _simulate_batch(group_cfg, [specs[i] for i in idx]), strict=True):
             runs[i] = run

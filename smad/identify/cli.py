@@ -1,6 +1,7 @@
 """`smad identify ...`: record identification trials and fit the wire model (thesis 5.3, 5.4, A.2.2.1).
 
     smad identify plan bridge --out DIR --sim           known resistors in place of the wire
+                                                        (without --sim: on the daemon's bench)
     smad identify bridge DIR                            -> processing.* into DIR/calibration.yaml
     smad identify plan resistance --out DIR2 --sim --config DIR/calibration.yaml
     smad identify convection DIR2 --calib C.yaml        h (six-point refinement + direct fit)
@@ -22,6 +23,7 @@ import numpy as np
 
 from smad.cli import config_from_args, group
 from smad.config import load_config
+from smad.daemon.cli import client_from_args, connection_args
 from smad.identify import fits
 from smad.identify.bridge import METHODS
 from smad.identify.calibration import calibration_value, read_calibration, update_calibration
@@ -42,11 +44,33 @@ from smad.identify.plans import (
 from smad.identify.store import IdentifyDataError, now_utc
 from smad.identify.thermal import POWER_MODELS
 
-BENCH_NOTE = (
-    "Real bench: this writes DIR/plan.json (the schedule) but does not run it. Executing a plan on "
-    "the daemon needs an open-loop duty command (hold a duty for N seconds while recording), which "
-    "the daemon's API does not have yet; `--sim` runs the plan on the emulated board."
-)
+PLAN_HELP = """\
+Record the identification trials of thesis 5.3 (resistance) or A.2.2.1 (bridge) into DIR, with
+DIR/plan.json (the schedule) and DIR/manifest.json (what the fits read).
+
+--sim: on the emulated board (plant + chain), in simulated time: one .npz per trial.
+
+Without --sim: on the real bench, through the running daemon (`smad run`; socket as for
+`smad status`). The daemon must be IDLE. Per stress set (resistance) or resistor (bridge) the
+plan prompts the operator (skip with --yes), starts a daemon recording (label identify-...),
+and runs each trial as `smad duty-hold` does: resistance: dc_high for --on-s, then --off-s at
+0 %; bridge: --duty for --duration-s while the operator turns the supply from the low to the
+high end of --supply-v and back. The manifest references the daemon's recordings (.h5, where
+the daemon writes them: recording.directory; relative paths when that is DIR) with each
+trial's start t0_s on the recording's clock, and is rewritten after every trial. The bridge
+fit reads the V_d/V_s of the ON samples from the recordings' raw samples: the daemon must
+record them (recording.raw_samples, the default). The thesis's 50 % into 4.5-6.5 ohm is
+9-12 W: above the default I2t cap (supervisor.sustained_power_max_w = 8 W over 10 s), so the
+daemon refuses (or its governor cuts) that hold; with resistors in place of the wire raise the
+cap first, e.g. `smad set supervisor.sustained_power_max_w=15`.
+
+A fault, a hold ended by hand, a lost daemon or Ctrl-C stops the plan: duty 0, the recording
+stopped, the manifest keeps the trials completed so far (and says where it stopped), and the
+exit code is non-zero (1 fault/refusal, 3-5 daemon connection, 130 Ctrl-C).
+
+Shorter plans for checks: --duties 5,10,20 --stresses 89 --on-s 2 --off-s 1 (resistance),
+--resistors 4.5,5.5,6.5 --duration-s 2 (bridge).
+"""
 
 
 def _jsonable(value: Any) -> Any:
@@ -98,18 +122,40 @@ def _plan_cmd(args: argparse.Namespace) -> int:
             resistors_ohm=parse_floats(args.resistors, "--resistors"), duration_s=args.duration_s,
             duty=args.duty / 100.0, supply_low_v=lo, supply_high_v=hi, seed=args.seed,
         )
-    if not args.sim:
-        path = write_plan_file(out, args.kind, plan)
-        print(f"wrote {path}", file=sys.stderr)
-        print(BENCH_NOTE, file=sys.stderr)
+    if args.plan_only:
+        print(f"wrote {write_plan_file(out, args.kind, plan)}", file=sys.stderr)
         return 0
     progress = not args.no_progress
+    if not args.sim:
+        return _plan_bench(args, cfg, plan, out, progress)
     if isinstance(plan, ResistancePlan):
         manifest = run_resistance_plan_sim(cfg, plan, out, workers=args.jobs, progress=progress)
     else:
         manifest = run_bridge_plan_sim(cfg, plan, out, progress=progress)
     print(f"{len(manifest['trials'])} {args.kind} trials in {out} "
           f"(calibration hash {manifest['calibration_hash']})")
+    return 0
+
+
+def _plan_bench(args: argparse.Namespace, cfg: dict, plan: ResistancePlan | BridgePlan, out: Path,
+                progress: bool) -> int:
+    from smad.identify.bench import PlanAborted, run_bridge_plan_bench, run_resistance_plan_bench, terminal_confirm
+
+    def connect() -> Any:
+        return client_from_args(args).connect()
+
+    confirm = None if args.yes else terminal_confirm
+    try:
+        if isinstance(plan, ResistancePlan):
+            manifest = run_resistance_plan_bench(cfg, plan, out, connect, confirm=confirm, progress=progress)
+        else:
+            manifest = run_bridge_plan_bench(cfg, plan, out, connect, confirm=confirm, progress=progress)
+    except PlanAborted as exc:
+        print(f"smad identify plan: {exc.message}", file=sys.stderr)
+        return exc.exit_code
+    files = sorted({e["file"] for e in manifest["trials"]})
+    print(f"{len(manifest['trials'])} {args.kind} trials in {out} (calibration hash {manifest['calibration_hash']}); "
+          f"recordings: {', '.join(files)}")
     return 0
 
 
@@ -303,17 +349,19 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
     ident = group(sub, "identify", "system identification: plans, fits, apply (thesis 5.3, 5.4, A.2.2.1)")
 
     p = ident.add_parser(
-        "plan", parents=[common], help="run (--sim) or write the identification trials",
-        description="Record the identification trials of thesis 5.3 (resistance) or A.2.2.1 (bridge) into "
-        "DIR: one .npz per trial with the 25 Hz records (resistance) or the ON samples (bridge), and "
-        "manifest.json. " + BENCH_NOTE,
+        "plan", parents=[common], help="run the identification trials: on the daemon's bench, or --sim",
+        description=PLAN_HELP, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("kind", choices=("resistance", "bridge"))
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--sim", action="store_true", help="run the plan on the emulated board (plant + chain)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="the duty order's shuffle (and the simulation's noise)")
     p.add_argument("--jobs", type=int, default=2, help="processes for the simulated resistance plan (default 2)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument("--plan-only", action="store_true", help="only write DIR/plan.json (the schedule), run nothing")
+    p.add_argument("--yes", action="store_true",
+                   help="bench: do not prompt the operator before each stress set / resistor")
+    connection_args(p)
     g = p.add_argument_group("resistance plan (5.3)")
     g.add_argument("--stresses", default=",".join(f"{s:g}" for s in THESIS_STRESSES_MPA),
                    help="stress sets in MPa (Table 5.4; default %(default)s)")
@@ -321,7 +369,8 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
                    help="dc_high in %% as a comma list, or 'thesis' (1.5..17.5 by 1, 18..35 by 0.5)")
     g.add_argument("--on-s", type=float, default=60.0, help="phase A, heating (default 60 s)")
     g.add_argument("--off-s", type=float, default=90.0, help="phase B, cooling (default 90 s)")
-    g.add_argument("--tamb", type=float, default=-30.0, help="chamber temperature (default -30 C)")
+    g.add_argument("--tamb", type=float, default=-30.0,
+                   help="chamber temperature (default -30 C; on the bench: what the operator sets, noted)")
     g = p.add_argument_group("bridge plan (A.2.2.1)")
     g.add_argument("--resistors", default=",".join(f"{r:g}" for r in THESIS_RESISTORS_OHM),
                    help="known resistors in ohm (default %(default)s)")

@@ -10,7 +10,8 @@ Bridge plan (A.2.2.1): known resistors in place of the wire, 50 % duty, the supp
 8...10.5 V during a 10 s trial; the V_d and V_s of every usable ON sample are kept.
 
 Simulation runs the emulated board (plant + chain) and the data processor; only what the processor
-outputs is recorded. A plan file (plan.json) describes the schedule for a real bench.
+outputs is recorded. On a real bench smad.identify.bench runs the same schedule through the daemon
+(duty-hold while recording); plan.json describes the schedule either way.
 """
 
 from __future__ import annotations
@@ -136,7 +137,8 @@ def write_plan_file(directory: Path, kind: str, plan: ResistancePlan | BridgePla
     return path
 
 
-def _base_manifest(cfg: Mapping[str, Any], kind: str, plan: Any, source: str) -> dict[str, Any]:
+def base_manifest(cfg: Mapping[str, Any], kind: str, plan: Any, source: str) -> dict[str, Any]:
+    """A manifest without trials; `source` is "sim" or "daemon" (a bench run, smad.identify.bench)."""
     return {
         "format": FORMAT,
         "kind": kind,
@@ -233,7 +235,7 @@ def run_resistance_plan_sim(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_plan_file(out, "resistance", plan)
-    manifest = _base_manifest(cfg, "resistance", plan, "sim")
+    manifest = base_manifest(cfg, "resistance", plan, "sim")
     jobs = _jobs(plan)
     bar = tqdm(total=round(len(jobs) * (plan.on_s + plan.off_s)), file=sys.stderr, disable=not progress,
                desc="identify resistance", unit="trial-s", unit_scale=True, dynamic_ncols=True)
@@ -283,7 +285,7 @@ def run_bridge_plan_sim(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_plan_file(out, "bridge", plan)
-    manifest = _base_manifest(cfg, "bridge", plan, "sim")
+    manifest = base_manifest(cfg, "bridge", plan, "sim")
     rates = cfg["rates"]
     n = rates["sample_hz"] // rates["pwm_hz"]
     period_s = 1.0 / rates["pwm_hz"]
@@ -342,6 +344,7 @@ __all__ = [
     "THESIS_STRESSES_MPA",
     "BridgePlan",
     "ResistancePlan",
+    "base_manifest",
     "duties_from_percent",
     "parse_floats",
     "run_bridge_plan_sim",

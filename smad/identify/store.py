@@ -5,8 +5,11 @@ the columns of a PeriodRecord: the measured quantities a fit may use, never grou
 trial file holds the de-amplified V_d and V_s of every usable ON sample with one known resistor.
 
 Trial files are .npz (written by the simulated plans) or .h5 daemon recordings (smad.runtime.recorder,
-a real-bench run): for those the manifest entry names the recording and the trial's start time
-`t0_s` on its clock, and the rows of /periods from t0_s to t0_s + on_s + off_s are the trial.
+a real-bench run, smad.identify.bench): for those the manifest entry names the recording (relative
+to DIR, or absolute) and the trial's start time `t0_s` on its clock. A resistance trial is the rows
+of /periods from t0_s to t0_s + on_s + off_s; a bridge trial is the usable ON samples of /samples
+(the raw 5 kHz stream, recording.raw_samples) in the periods from t0_s to t0_s + s, converted to
+volts with the data processor of the config the recording carries.
 """
 
 from __future__ import annotations
@@ -119,10 +122,22 @@ def save_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
     tmp.replace(path)
 
 
-def _recording_columns(path: Path, t0_s: float, span_s: float) -> dict[str, np.ndarray]:
-    from smad.runtime.recorder import read_recording
+def _recording_periods(path: Path) -> np.ndarray:
+    """/periods only: a bench set's recording also holds ~135 kB/s of raw samples not needed here."""
+    from smad.runtime.recorder import FORMAT as RECORDING_FORMAT
+    from smad.runtime.recorder import open_recording
 
-    periods = read_recording(path).periods
+    try:
+        with open_recording(path) as f:
+            fmt = f.attrs.get("format")
+            if (fmt.decode() if isinstance(fmt, bytes) else fmt) != RECORDING_FORMAT:
+                raise IdentifyDataError(f"{path}: not a smad recording (format {fmt!r})")
+            return f["periods"][()]
+    except (OSError, KeyError) as exc:
+        raise IdentifyDataError(f"{path}: cannot read recording: {exc}") from None
+
+
+def _recording_columns(periods: np.ndarray, t0_s: float, span_s: float) -> dict[str, np.ndarray]:
     t = periods["t_s"]
     sel = (t >= t0_s - 1e-9) & (t < t0_s + span_s - 1e-9)
     rows = periods[sel]
@@ -136,11 +151,14 @@ def _recording_columns(path: Path, t0_s: float, span_s: float) -> dict[str, np.n
 def resistance_trials(data: DataSet) -> list[ResistanceTrial]:
     """Every trial of a resistance data set, grouped by set and in recording order within it."""
     out = []
+    recordings: dict[Path, np.ndarray] = {}   # a bench set is many trials in one recording: read it once
     for entry in data.manifest["trials"]:
         path = data.directory / entry["file"]
         on_s, off_s = float(entry["on_s"]), float(entry["off_s"])
         if path.suffix == ".h5":
-            cols = _recording_columns(path, float(entry["t0_s"]), on_s + off_s)
+            if path not in recordings:
+                recordings[path] = _recording_periods(path)
+            cols = _recording_columns(recordings[path], float(entry["t0_s"]), on_s + off_s)
         else:
             try:
                 with np.load(path) as z:
@@ -159,10 +177,55 @@ def resistance_trials(data: DataSet) -> list[ResistanceTrial]:
     return out
 
 
+def recording_on_samples(path: Path, t0_s: float, seconds: float) -> tuple[np.ndarray, np.ndarray]:
+    """De-amplified V_d and V_s of every usable ON sample of a recording's periods t0_s .. t0_s + seconds.
+
+    Usable as the data processor defines it (ON, past the MOSFET transient), in volts by the
+    processor of the config the recording was made with; the whole period, as the simulated bridge
+    plan keeps it. A sample's period is its seq // samples-per-period (period k starts at k T)."""
+    from smad.processing.processor import DataProcessor
+    from smad.runtime.recorder import open_recording
+
+    try:
+        with open_recording(path) as f:
+            if "config_json" not in f.attrs:
+                raise IdentifyDataError(f"{path}: the recording carries no config to convert its ADC codes with")
+            cfg = json.loads(f.attrs["config_json"])
+            samples = f["samples"]
+            if samples.shape[0] == 0:
+                raise IdentifyDataError(
+                    f"{path}: no raw samples (recorded with recording.raw_samples = false?): the bridge fit needs "
+                    "the 5 kHz V_d/V_s; record the bridge plan with recording.raw_samples = true")
+            rates = cfg["rates"]
+            n = int(rates["sample_hz"]) // int(rates["pwm_hz"])
+            p0 = round(t0_s * float(rates["pwm_hz"]))
+            periods = max(1, round(seconds * float(rates["pwm_hz"])))
+            seq = samples.fields("seq")[()]
+            lo, hi = np.searchsorted(seq, [p0 * n, (p0 + periods) * n])
+            rows = samples[int(lo):int(hi)]
+    except (OSError, KeyError, ValueError) as exc:
+        raise IdentifyDataError(f"{path}: cannot read recording: {exc}") from None
+    processor = DataProcessor(cfg)
+    # whole periods, a lost sample left OFF: it then counts as neither usable nor the run's start
+    windows = np.zeros((periods, n), dtype=rows.dtype)
+    flat = windows.reshape(-1)
+    flat[rows["seq"].astype(np.int64) - p0 * n] = rows
+    use = processor.usable(windows["gate"])
+    vd = windows["vd_code"][use].astype(np.float64) * processor.vd_per_code
+    vs = windows["vs_code"][use].astype(np.float64) * processor.vs_per_code
+    return vd, vs
+
+
 def bridge_trials(data: DataSet) -> list[BridgeTrial]:
     out = []
     for entry in data.manifest["trials"]:
         path = data.directory / entry["file"]
+        if path.suffix == ".h5":
+            vd, vs = recording_on_samples(path, float(entry["t0_s"]), float(entry["s"]))
+            if len(vd) == 0:
+                raise IdentifyDataError(f"{path}: no usable ON sample from t = {entry['t0_s']} s for {entry['s']} s")
+            out.append(BridgeTrial(float(entry["resistor_ohm"]), vd, vs))
+            continue
         try:
             with np.load(path) as z:
                 out.append(BridgeTrial(float(entry["resistor_ohm"]), np.asarray(z["vd_v"], dtype=np.float64),
@@ -194,6 +257,7 @@ __all__ = [
     "group_sets",
     "now_utc",
     "open_dataset",
+    "recording_on_samples",
     "resistance_trials",
     "save_npz",
     "write_manifest",

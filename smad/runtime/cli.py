@@ -41,7 +41,8 @@ def _make_recorder_factory(cfg: dict[str, Any], observable_names: tuple[str, ...
     from smad.identify.model import model_hash
     from smad.runtime.recorder import Recorder, recording_dir, recording_path
 
-    directory = recording_dir(cfg["recording"]["directory"])
+    # absolute: clients (smad identify plan) open the files the daemon names from their own cwd
+    directory = recording_dir(cfg["recording"]["directory"]).absolute()
     # which wire model (and bridge calibration) drove this session: `smad identify apply` prints it
     calibration = model_hash(cfg)
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from smad.board.base import Board
 from smad.runtime.acquisition import Acquisition
-from smad.runtime.pipeline import CommandResult, ControlPipeline, PeriodOutcome
+from smad.runtime.pipeline import CommandResult, ControlPipeline, HoldCommand, PeriodOutcome, command_name
 from smad.runtime.realtime import apply_thread_priority, sleep_until_ns
 from smad.runtime.supervisor import LoopHealth
 from smad.sim.loop import control_cutoff_samples
@@ -89,7 +89,7 @@ class ControlLoop:
         self.timing = LoopTiming()
         self.epoch_ns = 0
         self.period_index = 0
-        self._commands: queue.Queue[tuple[str, Future[CommandResult]]] = queue.Queue(maxsize=64)
+        self._commands: queue.Queue[tuple[str | HoldCommand, Future[CommandResult]]] = queue.Queue(maxsize=64)
         self._calls: queue.Queue[tuple[Callable[[], Any], Future[Any]]] = queue.Queue()
         # commands answered by a later period (fault-clear waiting for its probe period)
         self._deferred: dict[str, list[Future[CommandResult]]] = {}
@@ -119,13 +119,13 @@ class ControlLoop:
     def alive(self) -> bool:
         return self._thread.is_alive()
 
-    def submit(self, command: str) -> Future[CommandResult]:
+    def submit(self, command: str | HoldCommand) -> Future[CommandResult]:
         """Queue a command for the next period; the future resolves when the pipeline answered."""
         fut: Future[CommandResult] = Future()
         try:
             self._commands.put_nowait((command, fut))
         except queue.Full:
-            fut.set_result(CommandResult(command, False, "busy: too many queued commands", -1))
+            fut.set_result(CommandResult(command_name(command), False, "busy: too many queued commands", -1))
         return fut
 
     def call_in_loop(self, fn: Callable[[], Any]) -> Future[Any]:
@@ -148,10 +148,10 @@ class ControlLoop:
     def _fail_pending(self, why: str) -> None:
         while True:
             try:
-                name, fut = self._commands.get_nowait()
+                command, fut = self._commands.get_nowait()
             except queue.Empty:
                 return
-            fut.set_result(CommandResult(name, False, why, -1))
+            fut.set_result(CommandResult(command_name(command), False, why, -1))
 
     def _loop(self) -> None:
         timing = self.timing
@@ -179,7 +179,7 @@ class ControlLoop:
                     fut.set_result(fn())
                 except Exception as exc:
                     fut.set_exception(exc)
-            pending: list[tuple[str, Future[CommandResult]]] = []
+            pending: list[tuple[str | HoldCommand, Future[CommandResult]]] = []
             while True:
                 try:
                     pending.append(self._commands.get_nowait())
@@ -234,7 +234,9 @@ class ControlLoop:
                 timing.missed_periods += int(behind - k)
                 k = int(behind)
 
-    def _answer(self, pending: list[tuple[str, Future[CommandResult]]], results: list[CommandResult]) -> None:
+    def _answer(
+        self, pending: list[tuple[str | HoldCommand, Future[CommandResult]]], results: list[CommandResult]
+    ) -> None:
         remaining = list(results)
         # answers to commands of earlier periods (a probed fault-clear) come first
         for res in list(remaining):
@@ -242,7 +244,8 @@ class ControlLoop:
             if waiting:
                 waiting.pop(0).set_result(res)
                 remaining.remove(res)
-        for name, fut in pending:
+        for command, fut in pending:
+            name = command_name(command)
             for j, res in enumerate(remaining):
                 if res.command == name:
                     fut.set_result(remaining.pop(j))

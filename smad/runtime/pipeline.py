@@ -7,6 +7,12 @@ It knows nothing of clocks or threads: the sim loop and the daemon's control thr
 Faults latch here: the controller is put in FAULT and the duty is 0 in the same call. fault-clear
 asks for a single minimum-duty probe period when the fault's condition can only be seen while
 measuring (wire break/short, supply), so a wire that is still broken is never declared clear.
+
+duty-hold is an override of the controller's duty, not a controller: from IDLE it runs a fixed duty
+open loop for a number of periods, then 0 (the identification trials of thesis 5.3 on the bench).
+The controller keeps stepping in IDLE, so its estimate T~ follows the heating and the supervisor's
+overtemperature check still sees it; the supervisor and the I2t governor act on the held duty as on
+any other, and a fault ends the hold in the period it latches.
 """
 
 from __future__ import annotations
@@ -19,11 +25,17 @@ from typing import Any
 import numpy as np
 
 from smad.control.base import Command, Controller, State, Transition
+from smad.daemon.core import BAD_VALUE, WRONG_STATE
 from smad.processing.processor import DataProcessor
 from smad.processing.record import PeriodRecord
 from smad.runtime.supervisor import Fault, LoopHealth, Supervisor
 
 FAULT_CLEAR = "fault-clear"
+DUTY_HOLD = "duty-hold"
+RELEASE = "release"
+# An open-loop duty is a bench tool: a longer hold is far more often a typo than a trial (5.3's
+# phase A is 60 s). The supervisor watches it regardless.
+MAX_HOLD_S = 600.0
 _PROBED = frozenset({"wire_break", "wire_short", "supply_out_of_range", "adc_saturation"})
 
 HEALTHY = LoopHealth(0, 0, False, "", 0.0)
@@ -35,6 +47,64 @@ class CommandResult:
     ok: bool
     message: str
     period_index: int
+    code: str = ""                    # for a refusal: WRONG_STATE or BAD_VALUE (smad.daemon.core)
+    data: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class HoldCommand:
+    """duty-hold: run `duty` (0..1) open loop for `seconds`, then 0. Queued like a command name."""
+
+    duty: float
+    seconds: float
+    name: str = DUTY_HOLD
+
+
+def command_name(command: str | HoldCommand) -> str:
+    return command if isinstance(command, str) else command.name
+
+
+@dataclass
+class DutyHold:
+    """A running (or the last) duty-hold, in PWM periods on the board clock."""
+
+    duty: float
+    seconds: float                    # as asked
+    first_period: int                 # the first period that runs `duty`
+    periods: int                      # how many periods run it
+    t0_s: float                       # board time of first_period: a recording's /periods t_s
+    period_s: float
+    governed_periods: int = 0         # periods the I2t governor cut below `duty`
+    ended: str | None = None          # "done", "release" or "fault: NAME"
+    ended_t_s: float = math.nan       # board time of the first period back at 0
+
+    @property
+    def end_t_s(self) -> float:
+        """Board time of the first period after the hold (as planned)."""
+        return self.t0_s + self.periods * self.period_s
+
+    def info(self, next_t_s: float | None = None) -> dict[str, Any]:
+        """JSON-able summary; `next_t_s` (the period about to run) gives the time left."""
+        # board times are k * period: rounded to 1 us they read as such and still pick the same rows
+        out: dict[str, Any] = {
+            "duty": self.duty, "seconds": self.seconds, "periods": self.periods, "t0_s": round(self.t0_s, 6),
+            "end_t_s": round(self.end_t_s, 6), "governed_periods": self.governed_periods,
+        }
+        if next_t_s is not None:
+            out["remaining_s"] = round(max(0.0, self.end_t_s - next_t_s), 3)
+        if self.ended is not None:
+            out["ended"] = self.ended
+            out["ended_t_s"] = round(self.ended_t_s, 6)
+        return out
+
+
+@dataclass(frozen=True)
+class PipelineEvent:
+    """Something the runtime should log and record that is not a controller transition."""
+
+    kind: str                         # <= 16 characters (a recording's event kind)
+    t_s: float
+    data: dict[str, Any]
 
 
 @dataclass
@@ -47,6 +117,7 @@ class PeriodOutcome:
     new_fault: Fault | None
     results: list[CommandResult] = field(default_factory=list)
     governor_active: bool = False
+    events: list[PipelineEvent] = field(default_factory=list)
 
 
 class ControlPipeline:
@@ -55,6 +126,12 @@ class ControlPipeline:
         self.processor = DataProcessor(cfg)
         self.supervisor = Supervisor(cfg)
         self.min_duty = float(cfg["rates"]["min_duty"])
+        self.period_s = 1.0 / float(cfg["rates"]["pwm_hz"])
+        self.power_limit_w = float(cfg["controller"]["power_limit_w"])
+        self.energy_window_s = float(cfg["supervisor"]["energy_window_s"])
+        self.hold: DutyHold | None = None
+        self.last_hold: DutyHold | None = None
+        self._events: list[PipelineEvent] = []
         self.fault: Fault | None = None
         self.fault_t_s = math.nan
         self.faults_seen: list[tuple[float, Fault]] = []
@@ -73,27 +150,81 @@ class ControlPipeline:
         if self.fault is not None:
             latched = f"{self.fault.name}: {self.fault.reason}"
             return f"{command} refused: FAULT latched ({latched}); fault-clear first"
+        hold = self.hold
+        if hold is not None:
+            # release ends the hold; anything else would fight it for the duty
+            if command == RELEASE:
+                return None
+            return (f"{command} refused: a duty-hold of {100 * hold.duty:.2f} % is running until "
+                    f"t = {hold.end_t_s:.2f} s; release ends it")
         accepts = getattr(self.controller, "accepts", None)
         return accepts(Command(command)) if accepts is not None else None
+
+    def hold_refusal(self, duty: float, seconds: float) -> tuple[str, str] | None:
+        """(code, why) a duty-hold of `duty` for `seconds` would be refused now, else None.
+
+        The power checks predict from the last V_s and R_sma the supervisor measured; before any
+        ON period there is nothing to predict from, and the governor alone bounds the energy."""
+        if not (math.isfinite(duty) and 0.0 <= duty <= 1.0):
+            return BAD_VALUE, f"duty-hold: duty {duty!r} outside [0, 1] (a fraction: 12 % is 0.12)"
+        if duty < self.min_duty:
+            return BAD_VALUE, (f"duty-hold: duty {duty:g} below rates.min_duty = {self.min_duty:g}, the "
+                               "shortest pulse that still measures R_sma; release ends a running hold")
+        if not (math.isfinite(seconds) and self.period_s <= seconds <= MAX_HOLD_S):
+            return BAD_VALUE, f"duty-hold: seconds {seconds!r} outside [{self.period_s:g}, {MAX_HOLD_S:g}]"
+        if self.fault is not None:
+            return WRONG_STATE, (f"duty-hold refused: FAULT latched ({self.fault.name}: {self.fault.reason}); "
+                                 "fault-clear first")
+        if self.hold is not None:
+            return WRONG_STATE, (f"duty-hold refused: a duty-hold of {100 * self.hold.duty:.2f} % is already "
+                                 f"running until t = {self.hold.end_t_s:.2f} s; release ends it")
+        state = self.controller.state
+        if state is not State.IDLE:
+            return WRONG_STATE, f"duty-hold refused: only from IDLE, state is {state.value}"
+        r, v = self.supervisor.last_measured
+        if r > 0.0 and v > 0.0:
+            power_w = duty * v * v / r
+            seen = f"V_s {v:.2f} V and R_sma {r:.3f} ohm as last measured"
+            if power_w > self.power_limit_w:
+                return BAD_VALUE, (f"duty-hold: duty {duty:g} would deliver {power_w:.1f} W ({seen}), above "
+                                   f"controller.power_limit_w = {self.power_limit_w:g} W")
+            cap_w = self.supervisor.p_sustained_w
+            window_s = self.energy_window_s
+            if cap_w > 0.0 and power_w * min(seconds, window_s) > cap_w * window_s * (1.0 + 1e-9):
+                return BAD_VALUE, (
+                    f"duty-hold: {power_w:.1f} W ({seen}) for {seconds:g} s exceeds the I2t budget of "
+                    f"supervisor.sustained_power_max_w = {cap_w:g} W over {window_s:g} s: the governor would "
+                    "cut the duty. Lower the duty, shorten the hold, or raise the cap "
+                    "(smad set supervisor.sustained_power_max_w=W)")
+        return None
 
     def period(
         self,
         window: np.ndarray,
         period_index: int,
         t_s: float,
-        commands: Sequence[str] = (),
+        commands: Sequence[str | HoldCommand] = (),
         health: LoopHealth = HEALTHY,
     ) -> PeriodOutcome:
         return self.step(self.processor.process(window, period_index, t_s), commands, health)
 
     def step(
-        self, record: PeriodRecord, commands: Sequence[str] = (), health: LoopHealth = HEALTHY
+        self, record: PeriodRecord, commands: Sequence[str | HoldCommand] = (), health: LoopHealth = HEALTHY
     ) -> PeriodOutcome:
         """The pipeline after the data processor: for callers that process windows in batches."""
         period_index, t_s = record.period_index, record.t_s
         results: list[CommandResult] = []
         controller_cmds: list[Command] = []
+        events = self._events = []
         for command in commands:
+            if isinstance(command, HoldCommand):
+                results.append(self._start_hold(command, record))
+                continue
+            if command == RELEASE and self.hold is not None:
+                self._end_hold("release", t_s + self.period_s)
+                results.append(CommandResult(command, True, "duty-hold ended; duty 0 from the next period",
+                                             period_index))
+                continue
             refusal = self.refusal(command)
             if refusal is not None:
                 results.append(CommandResult(command, False, refusal, period_index))
@@ -113,7 +244,8 @@ class ControlPipeline:
             if self._probe_pending:
                 self._probe_pending = False
                 self._probe_running = True
-            return PeriodOutcome(record, duty, State.FAULT, out.observables, out.transitions, None, results)
+            return PeriodOutcome(record, duty, State.FAULT, out.observables, out.transitions, None, results,
+                                 events=events)
 
         out = self.controller.step(record, tuple(controller_cmds))
         fault = self.supervisor.check(record, out.state, out.observables, health)
@@ -122,14 +254,48 @@ class ControlPipeline:
             fault = Fault("controller", str(reason))
         if fault is not None:
             self._latch(fault, t_s)
-            return PeriodOutcome(record, 0.0, State.FAULT, out.observables, out.transitions, fault, results)
-        duty = self.supervisor.govern(out.duty, record)
+            return PeriodOutcome(record, 0.0, State.FAULT, out.observables, out.transitions, fault, results,
+                                 events=events)
+        duty = out.duty
+        hold = self.hold
+        if hold is not None:
+            if period_index + 1 < hold.first_period + hold.periods:
+                duty = hold.duty   # the controller is IDLE (duty 0): the hold replaces its output
+            else:
+                self._end_hold("done", t_s + self.period_s)
+                hold = None
+        duty = self.supervisor.govern(duty, record)
+        if hold is not None and self.supervisor.governor_active:
+            hold.governed_periods += 1
         return PeriodOutcome(
             record, duty, out.state, out.observables, out.transitions, None, results,
-            self.supervisor.governor_active,
+            self.supervisor.governor_active, events,
         )
 
+    def _start_hold(self, command: HoldCommand, record: PeriodRecord) -> CommandResult:
+        k = record.period_index
+        refusal = self.hold_refusal(command.duty, command.seconds)
+        if refusal is not None:
+            return CommandResult(DUTY_HOLD, False, refusal[1], k, code=refusal[0])
+        periods = max(1, round(command.seconds / self.period_s))
+        # this step sends the duty of period k+1: the hold's first period
+        hold = DutyHold(command.duty, command.seconds, k + 1, periods, record.t_s + self.period_s, self.period_s)
+        self.hold = hold
+        self._events.append(PipelineEvent("hold-start", hold.t0_s, hold.info()))
+        message = (f"holding {100 * hold.duty:.2f} % for {hold.periods * self.period_s:g} s "
+                   f"(t = {hold.t0_s:.2f} .. {hold.end_t_s:.2f} s on the board clock)")
+        return CommandResult(DUTY_HOLD, True, message, k, data=hold.info(hold.t0_s))
+
+    def _end_hold(self, why: str, t_s: float) -> None:
+        hold = self.hold
+        if hold is None:
+            return
+        hold.ended, hold.ended_t_s = why, t_s
+        self.hold, self.last_hold = None, hold
+        self._events.append(PipelineEvent("hold-end", t_s, hold.info()))
+
     def _latch(self, fault: Fault, t_s: float) -> None:
+        self._end_hold(f"fault: {fault.name}", t_s + self.period_s)
         self.fault = fault
         self.fault_t_s = t_s
         self.faults_seen.append((t_s, fault))

@@ -23,7 +23,7 @@ from smad.control.base import Controller
 from smad.daemon.core import BAD_VALUE, WRONG_STATE, CommandError
 from smad.runtime.acquisition import Acquisition, SampleRing
 from smad.runtime.control_loop import ControlLoop, LoopTiming
-from smad.runtime.pipeline import ControlPipeline, PeriodOutcome
+from smad.runtime.pipeline import DUTY_HOLD, ControlPipeline, HoldCommand, PeriodOutcome
 from smad.runtime.realtime import apply_process_settings, freeze_heap
 
 COMMAND_TIMEOUT_S = 2.0
@@ -31,6 +31,11 @@ COMMAND_TIMEOUT_S = 2.0
 
 def _num(value: Any) -> Any:
     return None if isinstance(value, float) and not math.isfinite(value) else value
+
+
+def _held_power_w(record: Any) -> float:
+    r, v = record.resistance_ohm, record.supply_v
+    return record.duty_applied * v * v / r if r > 0.0 and v > 0.0 else math.nan
 
 
 class Runtime:
@@ -120,6 +125,7 @@ class Runtime:
         record = outcome.record
         fault = self.pipeline.fault
         obs = outcome.observables
+        hold, last_hold = self.pipeline.hold, self.pipeline.last_hold
         state = {
             "state": outcome.state.value,
             "controller": self.controller.name,
@@ -134,10 +140,14 @@ class Runtime:
             "stress_est_mpa": obs.get("stress_est_mpa", math.nan),
             "duty": outcome.duty,
             "duty_applied": record.duty_applied,
-            "power_w": obs.get("power_w", math.nan),
+            # during a duty-hold the controller (IDLE) plans no power: show what the wire gets
+            "power_w": obs.get("power_w", math.nan) if hold is None else _held_power_w(record),
             "displacement_mm": record.displacement_mm,
             "fault": None if fault is None else f"{fault.name}: {fault.reason}",
             "governor_active": outcome.governor_active,
+            # the open-loop override of duty-hold, if one runs (the state stays IDLE meanwhile)
+            "hold": None if hold is None else hold.info(record.t_s + self.pipeline.period_s),
+            "last_hold": None if last_hold is None else last_hold.info(),
             "recording": None if self.recorder is None else str(self.recorder.path),
             "loop": {
                 "periods": timing.periods,
@@ -164,6 +174,10 @@ class Runtime:
         for res in outcome.results:
             self._log("info" if res.ok else "warning", "command result", command=res.command,
                       ok=res.ok, message=res.message, period_index=res.period_index)
+        for ev in outcome.events:
+            self._log("info", ev.kind, t_s=ev.t_s, **ev.data)
+            if rec is not None:
+                rec.add_event(ev.kind, ev.data, ev.t_s)
         if outcome.new_fault is not None:
             f = outcome.new_fault
             info = {"name": f.name, "reason": f.reason, "values": f.values, "clears_by": f.clear_hint}
@@ -209,6 +223,8 @@ class Runtime:
         # the API server logs every request (with the peer's uid/pid and the outcome)
         if name in ("arm", "actuate", "release", "fault-clear"):
             return self._control_command(name)
+        if name == DUTY_HOLD:
+            return self._duty_hold(args["duty"], args["seconds"])
         if name == "set":
             return self._set(args["key"], args["value"])
         if name == "record-start":
@@ -239,6 +255,27 @@ class Runtime:
             raise CommandError(WRONG_STATE, res.message)
         return {"accepted": True, "message": res.message, "period_index": res.period_index,
                 "state": self.pipeline.state.value}
+
+    def _duty_hold(self, duty: Any, seconds: Any) -> dict[str, Any]:
+        for key, value in (("duty", duty), ("seconds", seconds)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise CommandError(BAD_VALUE, f"duty-hold: {key} must be a number, got {value!r:.40}")
+        if not self.loop.alive:
+            raise CommandError(WRONG_STATE, "duty-hold refused: the control loop is not running")
+        # answer obvious refusals at once; the control thread checks again when it starts the hold
+        refusal = self.pipeline.hold_refusal(float(duty), float(seconds))
+        if refusal is not None:
+            raise CommandError(*refusal)
+        fut = self.loop.submit(HoldCommand(float(duty), float(seconds)))
+        try:
+            res = fut.result(timeout=COMMAND_TIMEOUT_S)
+        except TimeoutError:
+            raise CommandError(WRONG_STATE, "duty-hold: no answer from the control loop in time") from None
+        if not res.ok:
+            raise CommandError(res.code or WRONG_STATE, res.message)
+        return {"accepted": True, "message": res.message, "period_index": res.period_index,
+                "state": self.pipeline.state.value, "hold": res.data,
+                "recording": None if self.recorder is None else str(self.recorder.path)}
 
     # live parameters: key -> (min, max, setter run in the control thread)
     def _live_setters(self) -> dict[str, tuple[float, float, Callable[[float], None]]]:

@@ -88,6 +88,12 @@ class Supervisor:
         self.governor_active = False
         self._last_rv = (math.nan, math.nan)
 
+    @property
+    def last_measured(self) -> tuple[float, float]:
+        """(R_sma, V_s) of the last period that measured them (NaN before any): what the governor
+        predicts the next period's power with, and what a duty-hold's power is checked against."""
+        return self._last_rv
+
     def reset(self) -> None:
         self._window.clear()
         self._maintain_periods = 0

@@ -316,6 +316,10 @@ def summarise(rows: Sequence[Mapping[str, Any]], cfg: Mapping[str, Any], meta: M
         "diagnostics": diagnostics(rows),
     }
     summary["comparison"] = compare(summary, meta.get("zero_shift"))
+    if any(r.get("condition") in ("B", "C", "R") for r in rows):
+        from smad.experiments.goals import goals
+
+        summary["goals"] = goals(rows)
     return jsonable(summary)
 
 
@@ -359,7 +363,12 @@ def write_outputs(
     from smad.experiments.thesis import comparison_markdown
 
     md = out_dir / "comparison.md"
-    md.write_text(comparison_markdown(summary))
+    text = comparison_markdown(summary)
+    if summary.get("goals"):
+        from smad.experiments.goals import goals_markdown
+
+        text += "\n## priming-v2 goals (issue 9)\n\n" + goals_markdown(summary["goals"])
+    md.write_text(text)
     written.append(md)
     return written
 

@@ -134,6 +134,8 @@ def _campaign_command(args: argparse.Namespace) -> str:
         parts += ["--set", s]
     if args.doc:
         parts += ["--doc", args.doc]
+    if args.goals_doc:
+        parts += ["--goals-doc", args.goals_doc]
     return " ".join(shlex.quote(p) for p in parts)
 
 
@@ -182,6 +184,11 @@ def _campaign_cmd(args: argparse.Namespace) -> int:
 
         update_doc(Path(args.doc), summary)
         written.append(Path(args.doc))
+    if args.goals_doc:
+        from smad.experiments.report import update_goals_doc
+
+        update_goals_doc(Path(args.goals_doc), summary)
+        written.append(Path(args.goals_doc))
     if args.json:
         print(json.dumps(summary))
     else:
@@ -262,6 +269,9 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
     c.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     c.add_argument("--doc", metavar="FILE", default=None,
                    help="also rewrite the generated section of this markdown file (docs/experiments.md)")
+    c.add_argument("--goals-doc", metavar="FILE", default=None,
+                   help="also rewrite the generated priming-v2 goals table of this markdown file "
+                   "(docs/priming-v2.md): t_AD per setting, spread, unintended actuations, SV, energy")
     c.set_defaults(func=_campaign_cmd)
 
     bench = group(sub, "bench", "benchmarks: print figures, never pass/fail")

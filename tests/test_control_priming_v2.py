@@ -1,0 +1,123 @@
+"""priming-v2 (smad/control/priming_v2.py): derived parameters, and closed-loop behaviour that the
+thesis's controller does not have, judged on the plant's ground truth on the same seeds."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+
+from smad.config import load_config, with_overrides
+from smad.control.registry import make_controller
+from smad.experiments.conditions import single_spec
+from smad.experiments.trial import simulate_trials
+
+# a shorter maintenance keeps each trial to a fraction of a second; C's load change still falls
+# in its middle half
+SHORT = {"trial.actuate_at_s": 20.0, "trial.actuate_s": 3.0, "trial.cooldown_s": 1.0}
+CFG = with_overrides(load_config(), SHORT)
+
+
+def test_t_buffer_and_k_e_are_derived_from_the_stress_rate_and_the_inner_pole() -> None:
+    ctl = make_controller(CFG, "priming-v2")
+    v2 = CFG["controller"]["priming_v2"]
+    slope = ctl.derived["peak_slope_c_mpa"]
+    assert 0.15 < slope < 0.2                     # df/dσ of the model (Table 5.5: ≈ 0.17 °C/MPa)
+    latency_s = (v2["detect_periods"] + 1) / CFG["rates"]["pwm_hz"]
+    assert ctl.t_buffer_c == pytest.approx(slope * v2["max_stress_rate_mpa_s"] * latency_s + v2["noise_margin_c"])
+    assert ctl.t_buffer_c != CFG["controller"]["t_buffer_c"]
+    assert ctl.inner.closed_loop_pole == pytest.approx(v2["inner_pole"])
+    # a faster load change to survive needs a wider buffer
+    faster = make_controller(with_overrides(CFG, {"controller.priming_v2.max_stress_rate_mpa_s": 352.0}),
+                             "priming-v2")
+    assert faster.t_buffer_c > ctl.t_buffer_c + 3.0
+
+
+@pytest.mark.parametrize(("key", "value", "named"), [
+    ("controller.priming_v2.observer_tau_s", 0.0, "observer_tau_s"),
+    ("controller.priming_v2.inner_pole", 1.0, "inner_pole"),
+    ("controller.power_limit_w", 5.0, "power_limit_w"),       # below what the actuation ramp needs
+])
+def test_bad_parameters_are_refused_naming_the_key(key: str, value: float, named: str) -> None:
+    with pytest.raises(ValueError, match=named):
+        make_controller(with_overrides(CFG, {key: value}), "priming-v2")
+
+
+def _pair(spec_kwargs: dict, seeds: range, cfg: dict = CFG) -> dict[str, list[dict]]:
+    specs = []
+    for name in ("priming", "priming-v2"):
+        for seed in seeds:
+            specs.append(single_spec(cfg, name, seed=seed, **spec_kwargs))
+    out: dict[str, list[dict]] = {"priming": [], "priming-v2": []}
+    for run in simulate_trials(cfg, specs):
+        out[run.spec.controller].append(run.metrics | {"_run": run})
+    return out
+
+
+@pytest.fixture(scope="module")
+def cold_heavy() -> dict[str, list[dict]]:
+    return _pair({"condition": "A", "tamb_c": -30.0, "stress_mpa": 277.0}, range(3))
+
+
+def test_v2_holds_the_wire_closer_to_its_peak_and_actuates_sooner(cold_heavy: dict) -> None:
+    for old, new in zip(cold_heavy["priming"], cold_heavy["priming-v2"], strict=True):
+        assert new["seed"] == old["seed"]
+        assert not new["unintended_actuation"]
+        assert new["margin_at_command_c"] < old["margin_at_command_c"]
+        assert 1.0 < new["margin_at_command_c"] < 8.0        # below the peak, by about T_buffer
+        assert new["t_ad_s"] <= 0.16
+    mean = sum(m["t_ad_s"] for m in cold_heavy["priming-v2"]) / 3
+    assert mean < 0.6 * sum(m["t_ad_s"] for m in cold_heavy["priming"]) / 3
+    # closer to the peak costs heat, but little
+    e_new = sum(m["energy_primed_j"] for m in cold_heavy["priming-v2"])
+    e_old = sum(m["energy_primed_j"] for m in cold_heavy["priming"])
+    assert e_new < 1.15 * e_old
+
+
+def test_the_observer_learns_a_convection_the_model_does_not_know() -> None:
+    h_model = CFG["controller"]["model"]["convection_h_w_m2c"]
+    base = single_spec(CFG, "priming-v2", "A", 0.0, 189.0, seed=4)
+    runs = {}
+    for factor in (0.8, 1.0, 1.2):
+        spec = dataclasses.replace(base, plant_overrides=(("plant.convection_h_w_m2c", h_model * factor),))
+        for name in ("priming", "priming-v2"):
+            runs[(name, factor)] = simulate_trials(CFG, [dataclasses.replace(spec, controller=name)])[0]
+    margin = {k: r.metrics["margin_at_command_c"] for k, r in runs.items()}
+    # v2 keeps its distance to the peak whatever h is; the thesis's open-loop estimate does not
+    v2_spread = max(margin[("priming-v2", f)] for f in (0.8, 1.0, 1.2)) - min(
+        margin[("priming-v2", f)] for f in (0.8, 1.0, 1.2))
+    old_spread = max(margin[("priming", f)] for f in (0.8, 1.0, 1.2)) - min(
+        margin[("priming", f)] for f in (0.8, 1.0, 1.2))
+    assert v2_spread < 3.0 < old_spread
+    # more convection than modelled: heat the model does not explain leaves the wire (P_d < 0)
+    i_cmd = int(20.0 * CFG["rates"]["pwm_hz"]) - 2
+    pd = {f: runs[("priming-v2", f)].sim.observables["disturbance_w"][i_cmd] for f in (0.8, 1.0, 1.2)}
+    assert pd[1.2] < pd[1.0] - 0.2 and pd[0.8] > pd[1.0] + 0.1
+    assert not any(r.metrics["unintended_actuation"] for (n, _), r in runs.items() if n == "priming-v2")
+
+
+def test_a_load_drop_is_detected_the_heat_cut_and_the_peak_found_again() -> None:
+    spec = single_spec(CFG, "priming-v2", "C", None, 277.0, seed=3, final_stress_mpa=101.0)
+    run = simulate_trials(CFG, [spec])[0]
+    t_change = run.metrics["stress_change_t_s"]
+    reasons = [(tr.t_s, tr.reason) for tr in run.sim.transitions]
+    cut = [t for t, r in reasons if r.startswith("cool: load change")]
+    assert cut and t_change < cut[0] < t_change + 0.4          # within 10 periods of the weights going off
+    reprimed = [t for t, r in reasons if r.startswith("trg.R") and t > cut[0]]
+    assert reprimed and reprimed[0] < t_change + 4.0
+    assert run.sim.observables["reprimes"][-1] == 1
+    assert not run.metrics["unintended_actuation"]
+    # re-anchored at the new, lower peak: primed again for the lighter load
+    assert 0.0 < run.metrics["margin_at_command_c"] < 9.0
+    assert run.metrics["t_ad_s"] <= 0.2
+
+
+@pytest.mark.parametrize(("condition", "stress"), [("B", 189.0), ("R", 189.0), ("R", 277.0)])
+def test_doors_ambient_ramps_and_supply_sags_are_not_mistaken_for_load_changes(condition: str, stress: float) -> None:
+    spec = single_spec(CFG, "priming-v2", condition, None, stress, seed=11)
+    run = simulate_trials(CFG, [spec])[0]
+    assert run.sim.observables["reprimes"][-1] == 0
+    assert not any("load change" in tr.reason for tr in run.sim.transitions)
+    assert not run.metrics["unintended_actuation"] and not run.metrics["faulted"]
+    assert math.isfinite(run.metrics["t_ad_s"]) and run.metrics["t_ad_s"] <= 0.2

@@ -1,0 +1,128 @@
+"""Condition R (robustness suite): the drawn plants and events, their simulation, and the goals table."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from smad.cli import main
+from smad.config import load_config, with_overrides
+from smad.experiments.conditions import ROBUST_RANGES, ROBUST_SAG_FACTOR, campaign_specs, draw_scenario, single_spec
+from smad.experiments.goals import controller_goals, goals, goals_markdown, judge
+from smad.experiments.protocol import plan_for_controller
+from smad.experiments.trial import run_trial
+from smad.plant.environment import Ambient
+from smad.sim.board import EmulatedBoards
+from smad.sim.scenario import Scenario
+
+SHORT = {"trial.actuate_at_s": 14.0, "trial.actuate_s": 3.0, "trial.cooldown_s": 1.0}
+CFG = with_overrides(load_config(), SHORT)
+
+
+def test_r_specs_draw_one_plant_per_trial_shared_by_every_controller() -> None:
+    specs = campaign_specs(CFG, ["R"], ["priming", "priming-v2"], 3)
+    assert len(specs) == 2 * 4 * 3
+    assert {s.setting for s in specs} == {"R/101MPa", "R/189MPa", "R/277MPa", "R/drop"}
+    by_key: dict[tuple[str, int], set] = {}
+    for s in specs:
+        by_key.setdefault((s.setting, s.trial), set()).add((s.seed, s.plant_overrides, s.tamb_c))
+    assert all(len(v) == 1 for v in by_key.values())          # same seed, plant and T_amb for both
+    plants = {s.plant_overrides for s in specs}
+    assert len(plants) == 12                                  # every trial its own plant
+    h_model = CFG["controller"]["model"]["convection_h_w_m2c"]
+    for s in specs:
+        assert -30.0 <= s.tamb_c <= 30.0
+        values = dict(s.plant_overrides)
+        assert set(values) == set(ROBUST_RANGES)
+        for key, (lo, hi) in ROBUST_RANGES.items():
+            scale = h_model if key == "plant.convection_h_w_m2c" else 1.0
+            assert lo * scale <= values[key] <= hi * scale
+    drops = [s for s in specs if s.setting == "R/drop"]
+    assert all(s.stress_mpa - s.final_stress_mpa == pytest.approx(176.0, abs=2.0) for s in drops)
+
+
+def test_r_events_keep_the_chamber_and_the_supply_inside_what_the_supervisor_accepts() -> None:
+    plan = plan_for_controller(CFG, "priming")
+    m0, m1 = plan.maintain_window_s
+    sup = CFG["supervisor"]
+    for seed in range(40):
+        for tamb in (-30.0, 30.0):
+            spec = single_spec(CFG, "priming", "R", tamb, 189.0, seed)
+            draw = draw_scenario(CFG, spec, plan)
+            assert draw.ambient_ramps and draw.supply_steps
+            assert all(abs(rate) == 1.5 and m0 <= a < b <= m1 for a, b, rate in draw.ambient_ramps)
+            amb = Ambient(CFG["environment"], tamb, 0.5, (), draw.ambient_ramps)
+            offsets = [amb.ramp_offset_c(t) for t in np.linspace(0.0, plan.duration_s, 400)]
+            assert tamb + min(offsets) > -45.0 and tamb + max(offsets) < 45.0
+            assert all(ROBUST_SAG_FACTOR[0] <= f < 1.0 for _, _, f in draw.supply_steps)
+    assert ROBUST_RANGES["chain.supply_v"][0] * ROBUST_SAG_FACTOR[0] > sup["supply_min_v"] + 0.3
+
+
+def test_ambient_ramps_hold_their_end_value_and_sags_scale_the_supply() -> None:
+    amb = Ambient(CFG["environment"], 40.0, 0.5, (), ((1.0, 3.0, 1.5), (5.0, 6.0, -1.5)))
+    base = amb.chamber_c(0.0)
+    assert amb.chamber_c(2.0) - base == pytest.approx(1.5, abs=0.05)
+    assert amb.chamber_c(4.0) - base == pytest.approx(3.0, abs=0.05)
+    assert amb.chamber_c(10.0) - base == pytest.approx(1.5, abs=0.05)
+    boards = EmulatedBoards(CFG, [Scenario(tamb_c=20.0), Scenario(tamb_c=20.0, supply_steps=((0.0, 1.0, 0.9),))],
+                            [1, 1])
+    blocks, _ = boards.run_period([0.5, 0.5])
+    on = blocks["gate"].astype(bool)
+    vs = [float(np.mean(blocks["vs_code"][i][on[i]][3:])) for i in range(2)]
+    assert vs[1] / vs[0] == pytest.approx(0.9, abs=0.01)
+
+
+def test_an_r_trial_runs_on_its_own_plant() -> None:
+    spec = single_spec(CFG, "priming-v2", "R", 0.0, 189.0, seed=2)
+    m = run_trial(CFG, spec)
+    values = dict(spec.plant_overrides)
+    assert m["true_length_m"] == values["plant.wire.length_m"]
+    assert m["setting"] == "R/189MPa" and m["supply_sags"] and m["ambient_ramps"]
+    nominal = run_trial(CFG, spec.__class__(**{**spec.__dict__, "plant_overrides": ()}))
+    # another wire, supply and h: another energy bill for the same seed
+    assert abs(m["energy_primed_j"] - nominal["energy_primed_j"]) > 1.0
+
+
+def _rows(controller: str, t_ad: float, n: int = 2, **extra: object) -> list[dict]:
+    rows = []
+    for cond, setting in (("A", "A/+0C/101MPa"), ("B", "B/101MPa"), ("R", "R/drop")):
+        for seed in range(n):
+            rows.append({"controller": controller, "condition": cond, "setting": setting, "seed": seed,
+                         "t_ad_s": t_ad, "unintended_actuation": False, "faulted": False, "sv_min_pct": -0.01,
+                         "sv_max_pct": 0.02, "energy_primed_j": 100.0} | extra)
+    return rows
+
+
+def test_goals_judge_every_goal_from_the_rows() -> None:
+    good = _rows("priming-v2", 0.12, n=170, energy_primed_j=105.0)
+    ref = _rows("priming", 0.4, n=170)
+    verdicts = judge(controller_goals(good + ref, "priming-v2"))
+    assert [v["verdict"] for v in verdicts] == ["met"] * 6
+    assert "+5.0 %" in verdicts[-1]["measured"]
+    # one slow setting, one unintended actuation, too few trials, a wandering strain, more energy
+    bad = _rows("priming-v2", 0.12, n=2)
+    bad[-1] = bad[-1] | {"t_ad_s": 0.4, "unintended_actuation": True, "energy_primed_j": 200.0}
+    bad[0] = bad[0] | {"sv_max_pct": 0.08}
+    table = goals(bad + _rows("priming", 0.4, n=2))
+    v2 = {v["goal"]: v["verdict"] for v in table["priming-v2"]["verdicts"]}
+    assert all(verdict == "**not met**" for verdict in v2.values()), v2
+    assert math.isclose(table["priming-v2"]["quantities"]["t_ad_worst_mean_s"], 0.26)
+    md = goals_markdown(table)
+    assert md.count("\n|") >= 10 and "`priming-v2`" in md and "R/drop" in md
+
+
+def test_campaign_cli_runs_r_and_writes_the_goals_doc(tmp_path, capsys: pytest.CaptureFixture[str]) -> None:
+    doc = tmp_path / "v2.md"
+    doc.write_text("# hand-written\n\nintro\n")
+    sets = [a for k, v in SHORT.items() for a in ("--set", f"{k}={v}")]
+    rc = main(["sim", "campaign", "--condition", "R", "--controller", "priming-v2,no-priming", "--trials", "1",
+               "--jobs", "1", "--executor", "serial", "--out", str(tmp_path / "out"), "--no-plots",
+               "--no-progress", "--goals-doc", str(doc), *sets])
+    assert rc == 0
+    text = doc.read_text()
+    assert text.startswith("# hand-written\n\nintro\n") and "R/277MPa" in text and "--goals-doc" in text
+    assert "no-priming run in condition A only" in capsys.readouterr().err
+    with pytest.raises(SystemExit, match="A, B, C, R or all"):
+        main(["sim", "campaign", "--condition", "Q", "--out", str(tmp_path / "q")])

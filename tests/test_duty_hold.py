@@ -10,7 +10,7 @@ import contextlib
 import math
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -144,12 +144,13 @@ def test_hold_refusals_change_nothing_and_release_ends_it(cfg) -> None:
 
 
 @contextlib.contextmanager
-def _daemon(tmp_path: Path, faults: tuple[FaultSpec, ...] = ()) -> Iterator[tuple[Runtime, Path]]:
+def _daemon(tmp_path: Path, faults: tuple[FaultSpec, ...] = (), sets: Sequence[str] = ()
+            ) -> Iterator[tuple[Runtime, Path]]:
     """The runtime on the virtual board behind the real API server, in this process (as `smad run`,
     minus the process-wide settings it would impose on the test process)."""
     sock = tmp_path / "smad.sock"
     cfg = load_config(sets=[f"daemon.socket_path={sock}", f"recording.directory={tmp_path}",
-                            "environment.chamber.setpoint_c=0", "runtime.gc_freeze=false"])
+                            "environment.chamber.setpoint_c=0", "runtime.gc_freeze=false", *sets])
     controller = make_controller(cfg)
     runtime = Runtime(cfg, make_board(cfg, "virtual", faults), controller,
                       recorder_factory=_make_recorder_factory(cfg, tuple(controller.OBSERVABLES)))

@@ -34,14 +34,25 @@ def _json(capsys: pytest.CaptureFixture[str]) -> dict:
     return json.loads(capsys.readouterr().out)
 
 
-def test_plan_without_sim_writes_the_bench_schedule(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["identify", "plan", "resistance", "--out", str(tmp_path), "--stresses", "89,178"]) == 0
-    err = capsys.readouterr().err
-    assert "daemon" in err and "--sim" in err
+def test_plan_only_writes_the_bench_schedule(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["identify", "plan", "resistance", "--out", str(tmp_path), "--stresses", "89,178",
+                 "--plan-only"]) == 0
+    assert "plan.json" in capsys.readouterr().err
     plan = json.loads((tmp_path / "plan.json").read_text())
     assert [s["stress_mpa"] for s in plan["sets"]] == [89.0, 178.0]
     assert len(plan["sets"][0]["steps"]) == 2 * 52
     assert not (tmp_path / "manifest.json").exists()
+
+
+def test_bench_plan_without_a_daemon_says_so_and_records_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    sock = tmp_path / "none.sock"
+    rc = main(["identify", "plan", "bridge", "--out", str(tmp_path / "d"), "--socket", str(sock), "--yes"])
+    assert rc == 3
+    err = capsys.readouterr().err
+    assert "no smad daemon is running" in err and str(sock) in err
+    assert (tmp_path / "d" / "plan.json").exists() and not (tmp_path / "d" / "manifest.json").exists()
 
 
 def test_bridge_plan_fit_and_apply(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -59,8 +59,8 @@ high end of --supply-v and back. The manifest references the daemon's recordings
 the daemon writes them: recording.directory; relative paths when that is DIR) with each
 trial's start t0_s on the recording's clock, and is rewritten after every trial. The bridge
 fit reads the V_d/V_s of the ON samples from the recordings' raw samples: the daemon must
-record them (recording.raw_samples, the default). The thesis's 50 % into 4.5-6.5 ohm is
-9-12 W: above the default I2t cap (supervisor.sustained_power_max_w = 8 W over 10 s), so the
+record them (recording.raw_samples, the default). The thesis's 50 % into 4.5-6.5 ohm is up
+to 12 W: above the default I2t cap (supervisor.sustained_power_max_w = 8 W over 10 s), so the
 daemon refuses (or its governor cuts) that hold; with resistors in place of the wire raise the
 cap first, e.g. `smad set supervisor.sustained_power_max_w=15`.
 

@@ -241,3 +241,18 @@ def test_a_fault_during_a_hold_on_the_wall_clock(tmp_path: Path) -> None:
         with pytest.raises(CommandRefused, match="FAULT latched") as exc:
             c.request("duty-hold", {"duty": 0.1, "seconds": 1.0})
         assert exc.value.code == WRONG_STATE and c.request("status")["state"] == "FAULT"
+
+
+def test_status_views_show_a_running_hold() -> None:
+    from smad.daemon.cli import one_line, panel, parse_duty
+
+    hold = {"duty": 0.12, "seconds": 60.0, "periods": 1500, "t0_s": 10.0, "end_t_s": 70.0, "remaining_s": 42.5,
+            "governed_periods": 0}
+    lines = panel({"state": "IDLE", "duty": 0.12, "hold": hold})
+    assert any(ln.startswith("hold    duty-hold 12.00 %   42.5 s left of 60 s   until t 70.00 s") for ln in lines)
+    assert "HOLD=42.5s" in one_line({"seq": 1, "data": {"state": "IDLE", "hold": hold}})
+    assert not any(ln.startswith("hold") for ln in panel({"state": "IDLE", "hold": None}))
+    assert parse_duty("12%") == pytest.approx(0.12) and parse_duty("0.12") == 0.12
+    for bad, fragment in [("12", "did you mean 12%?"), ("x", "not a number"), ("-1%", "outside 0..1")]:
+        with pytest.raises(ValueError, match=fragment):
+            parse_duty(bad)

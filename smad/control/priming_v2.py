@@ -119,6 +119,7 @@ class PrimingV2Controller(PrimingController):
         self.quiet_periods = 0
         self.phase_since_k = 0
         self.reprimes = 0
+        self.hold_records = 0            # thermometer readings since the last anchoring
         self.observer_on = False
 
     # ------------------------------------------------------------------ MAINTAIN
@@ -136,6 +137,7 @@ class PrimingV2Controller(PrimingController):
         self.phase = HOLD
         self.cusum_hi = self.cusum_lo = 0.0
         self.innovation_c = self._last_innovation = math.nan   # the thermometer was re-anchored
+        self.hold_records = 0
         self.observer_on = True
         self.t_ref_c = self.t_peak_c - self.t_buffer_c
 
@@ -206,6 +208,11 @@ class PrimingV2Controller(PrimingController):
         its time constant, so heat moves the innovation slowly; a load change moves it fast."""
         e, e_prev = self.innovation_c, self._last_innovation
         if not (math.isfinite(e) and math.isfinite(e_prev)):
+            return False
+        # the first readings after trg.R come from the cut to T_peak - T_buffer (a duty-0 period,
+        # then a short ON window) while the observer has not yet taken hold: not a load change
+        self.hold_records += 1
+        if self.hold_records <= self.settle_periods:
             return False
         d = e - e_prev
         drift = self.cusum_drift_c

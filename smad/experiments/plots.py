@@ -18,7 +18,7 @@ from smad.experiments.protocol import uses_priming
 
 STRESS_COLOURS = ("tab:blue", "tab:orange", "tab:red")
 CONTROLLER_MARKERS = {"no-priming": "s", "priming": "o", "probing-half": "^", "probing-minus": "v",
-                      "probing-bangbang": "D"}
+                      "probing-bangbang": "D", "priming-v2": "*"}
 
 
 def _segment_spans(state: Sequence[str], t_s: np.ndarray) -> list[tuple[str, float, float]]:
@@ -228,7 +228,34 @@ def campaign_figures(
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
         _save(fig, out_dir / "fig7_35_improvement.png", out)
+    if summary.get("goals"):
+        _goals_figure(groups, list(summary["goals"]), out_dir, out)
     return out
+
+
+def _goals_figure(groups: Sequence[Mapping[str, Any]], controllers: Sequence[str], out_dir: Path,
+                  out: list[Path]) -> None:
+    """Mean ± std of t_AD in every setting of every condition, against the 0.15 s goal (issue 9)."""
+    from smad.experiments.goals import T_AD_MEAN_MAX_S
+
+    settings = sorted({g["setting"] for g in groups if g["controller"] in controllers},
+                      key=lambda s: ("ABCR".index(s[0]) if s[0] in "ABCR" else 9, s))
+    x_of = {s: i for i, s in enumerate(settings)}
+    fig, ax = plt.subplots(figsize=(max(8.0, 0.42 * len(settings)), 4.8), constrained_layout=True)
+    width = 0.7 / max(len(controllers), 1)
+    for j, ctrl in enumerate(controllers):
+        gs = [g for g in groups if g["controller"] == ctrl and g["setting"] in x_of]
+        x = np.array([x_of[g["setting"]] for g in gs]) + (j - (len(controllers) - 1) / 2) * width
+        ax.errorbar(x, [_m(g, "t_ad_s") for g in gs], yerr=[_m(g, "t_ad_s", "std") for g in gs],
+                    fmt=CONTROLLER_MARKERS.get(ctrl, "x"), capsize=2, ms=5, label=ctrl)
+    ax.axhline(T_AD_MEAN_MAX_S, color="k", ls="--", lw=1, label=f"goal {T_AD_MEAN_MAX_S} s")
+    ax.set_xticks(range(len(settings)), settings, rotation=70, fontsize=7)
+    ax.set_ylabel("t_AD [s] (60 °C/s actuation ramp)")
+    ax.set_yscale("log")
+    ax.set_title("t_AD per setting, conditions A, B, C and R (robustness): mean ± std")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    _save(fig, out_dir / "goals_tad_all_settings.png", out)
 
 
 __all__ = ["campaign_figures", "plot_trial"]

@@ -266,3 +266,33 @@ def test_smad_demo_primes_actuates_and_reports(tmp_path):
     t_ad = float(out.stdout.split("t_AD = ")[1].split(" s")[0])
     assert 0.0 < t_ad < 1.5
     assert list(tmp_path.glob("smad-*.h5"))
+
+
+def test_priming_v2_on_the_wall_clock_records_its_observer(tmp_path):
+    proc, sock = _start(tmp_path, ["--controller", "priming-v2"])
+    try:
+        with Client(sock, timeout_s=5) as c:
+            c.request("arm")
+            _wait_state(c, "MAINTAIN", 15.0)
+            time.sleep(2.0)
+            assert c.request("status")["controller"] == "priming-v2"
+            c.request("actuate")
+            time.sleep(1.5)
+            c.request("release")
+            path = Path(c.request("record-stop")["path"])
+            assert c.request("status")["acquisition"]["lost"] == 0
+            c.request("shutdown")
+        assert proc.wait(timeout=15) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    rec = read_recording(path)
+    periods = rec.periods
+    transitions = [e["data"] for e in rec.events if e["kind"] == "transition"]
+    k_act = next(t["period_index"] for t in transitions if t["to"] == "ACTUATE")
+    assert not any("load change" in t["reason"] for t in transitions)   # nothing changed the load
+    held = periods["obs_phase_code"] == 0
+    assert held.sum() > 40 and np.isfinite(periods["obs_t_r_c"][held]).sum() > 30
+    # primed within a few degrees of the peak: the wire answers the 60 °C/s ramp within ~0.2 s
+    t_ad = actuation_delay_s(periods["t_s"], periods["resistance_ohm"], (k_act + 1) * 0.04)
+    assert 0.0 < t_ad <= 0.24, t_ad

@@ -51,6 +51,9 @@ _PHASE_NAMES = {HOLD: "hold", COOL: "cool", SEARCH: "search"}
 
 class PrimingV2Controller(PrimingController):
     name = "priming-v2"
+    # recorded by the daemon next to the core's: the thermometer, the observer and the sub-phase
+    OBSERVABLES = (*PrimingController.OBSERVABLES, "xi_est", "t_r_c", "innovation_c", "disturbance_w",
+                   "phase_code", "reprimes", "t_buffer_c")
 
     def _configure(self, cfg: Mapping[str, Any]) -> None:
         super()._configure(cfg)

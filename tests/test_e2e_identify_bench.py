@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_duty_hold import _daemon, _wait
+from test_duty_hold import TOLERANT, _daemon, _wait
 from test_e2e_daemon import _start
 
 from smad.chain.faults import FaultSpec
@@ -32,9 +32,16 @@ from smad.runtime.recorder import read_recording
 pytestmark = pytest.mark.slow
 
 RESOLUTION = 0.005   # rates.duty_resolution: one PWM tick of 200
-# The plan is under test here, not this 2-core VM's scheduler, which now and then stalls a process
-# for ~100 ms (a comm_lost at the default 50 ms): widen the link/deadline tolerances a little.
-TOLERANT = ["board.comm_timeout_ms=250", "board.max_stale_periods=8", "runtime.max_missed_deadlines=8"]
+
+
+def _check_held(applied: np.ndarray, duty: float) -> int:
+    """The board ran `duty` (to one PWM tick) in every period of a hold, except where the control
+    loop's duty reached it after that period had begun: then it ran 0 (PROTOCOL.md: a duty is never
+    applied late nor reused), which a busy 2-core VM does now and then. Returns those periods."""
+    missed = applied == 0.0
+    assert np.abs(applied[~missed] - duty).max() <= RESOLUTION + 1e-9, (duty, applied)
+    assert missed.sum() <= 2, applied
+    return int(missed.sum())
 
 
 @pytest.fixture(scope="module")
@@ -54,9 +61,8 @@ def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, Pat
 
 def test_resistance_plan_on_the_daemon(daemon: tuple[Path, Path], capsys: pytest.CaptureFixture[str]) -> None:
     tmp, sock = daemon
-    with Client(sock, timeout_s=5) as c:
-        session = c.request("status")["recording"]
-    assert session   # `smad run` records its session: the plan sets it aside and resumes it
+    # `smad run` records its session (from just after it is up): the plan sets it aside and resumes it
+    session = _wait(sock, lambda st: st["recording"] is not None, 5.0)["recording"]
     out = tmp / "resistance"
     rc = main(["identify", "plan", "resistance", "--out", str(out), "--socket", str(sock), "--yes",
                "--no-progress", "--duties", "5,10,20", "--stresses", "89", "--on-s", "2", "--off-s", "1"])
@@ -71,16 +77,20 @@ def test_resistance_plan_on_the_daemon(daemon: tuple[Path, Path], capsys: pytest
     assert len(files) == 1                       # one recording per stress set
     rec = read_recording(next(iter(files)))
     assert rec.attrs["config_hash"] == data.manifest["config_hash"]   # described by the daemon's config
+    with Client(sock, timeout_s=5) as c:
+        late = c.request("status")["board_counters"]["late_duty"]
+    dropouts = 0
     for tr in trials:
         cols = tr.columns
         assert len(cols["t_s"]) == round((2.0 + 1.0) / 0.04)          # the rows span on_s + off_s
         assert np.allclose(np.diff(cols["t_s"]), 0.04)
         a, b = cols["duty_applied"][: tr.on_periods], cols["duty_applied"][tr.on_periods:]
         assert tr.on_periods == 50
-        assert np.abs(a - tr.duty).max() <= RESOLUTION + 1e-9, (tr.duty, a)
+        dropouts += _check_held(a, tr.duty)
         assert not b.any(), b
         assert np.all(cols["duty_cmd"][: tr.on_periods] == tr.duty)
         assert np.isfinite(tr.phase_a("resistance_ohm")).all() and np.isnan(cols["resistance_ohm"][-1])
+    assert dropouts <= late, (dropouts, late)   # each one a duty the board got after its period began
     starts = [e for e in rec.events if e["kind"] == "hold-start"]
     assert [e["t_s"] for e in starts] == pytest.approx([e["t0_s"] for e in data.manifest["trials"]], abs=1e-6)
     with Client(sock, timeout_s=5) as c:
@@ -111,7 +121,7 @@ def test_bridge_plan_on_the_daemon(daemon: tuple[Path, Path], capsys: pytest.Cap
 
 def test_a_fault_mid_plan_stops_it_and_keeps_the_finished_trials(tmp_path: Path) -> None:
     plan = ResistancePlan(duties=(0.05, 0.1, 0.15), stresses_mpa=(89.0,), on_s=1.0, off_s=0.3)
-    with _daemon(tmp_path, (FaultSpec("wire_break", 2.2),), TOLERANT) as (runtime, sock):
+    with _daemon(tmp_path, (FaultSpec("wire_break", 2.2),)) as (runtime, sock):
         with pytest.raises(PlanAborted) as exc:
             run_resistance_plan_bench(runtime.cfg, plan, tmp_path / "out", lambda: Client(sock, timeout_s=5).connect(),
                                       confirm=None, progress=False)
@@ -133,7 +143,7 @@ def test_a_fault_mid_plan_stops_it_and_keeps_the_finished_trials(tmp_path: Path)
 def test_ctrl_c_mid_hold_releases_it_and_closes_the_recording(tmp_path: Path) -> None:
     plan = ResistancePlan(duties=(0.1,), stresses_mpa=(89.0, 178.0), on_s=4.0, off_s=0.5)
     prompts: list[str] = []
-    with _daemon(tmp_path, (), TOLERANT) as (runtime, sock):
+    with _daemon(tmp_path) as (runtime, sock):
         # Ctrl-C as the terminal sends it: SIGINT to this process, 1 s into the 4 s hold of set 1
         timer = threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGINT))
         try:

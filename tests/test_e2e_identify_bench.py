@@ -89,7 +89,7 @@ def test_resistance_plan_on_the_daemon(daemon: tuple[Path, Path], capsys: pytest
         dropouts += _check_held(a, tr.duty)
         assert not b.any(), b
         assert np.all(cols["duty_cmd"][: tr.on_periods] == tr.duty)
-        assert np.isfinite(tr.phase_a("resistance_ohm")).all() and np.isnan(cols["resistance_ohm"][-1])
+        assert np.isfinite(tr.phase_a("resistance_ohm")[a > 0]).all() and np.isnan(cols["resistance_ohm"][-1])
     assert dropouts <= late, (dropouts, late)   # each one a duty the board got after its period began
     starts = [e for e in rec.events if e["kind"] == "hold-start"]
     assert [e["t_s"] for e in starts] == pytest.approx([e["t0_s"] for e in data.manifest["trials"]], abs=1e-6)

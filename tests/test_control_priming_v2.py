@@ -95,6 +95,12 @@ def test_the_observer_learns_a_convection_the_model_does_not_know() -> None:
     pd = {f: runs[("priming-v2", f)].sim.observables["disturbance_w"][i_cmd] for f in (0.8, 1.0, 1.2)}
     assert pd[1.2] < pd[1.0] - 0.2 and pd[0.8] > pd[1.0] + 0.1
     assert not any(r.metrics["unintended_actuation"] for (n, _), r in runs.items() if n == "priming-v2")
+    # the learned heat is dropped on RELEASE: COOLDOWN ends on T̃ ≈ T_amb whatever h was
+    long_cool = with_overrides(CFG, {"trial.cooldown_s": 12.0})
+    for f in (0.8, 1.2):
+        spec = dataclasses.replace(base, plant_overrides=(("plant.convection_h_w_m2c", h_model * f),))
+        state = list(simulate_trials(long_cool, [spec])[0].sim.state)
+        assert state[-1] == "IDLE" and "COOLDOWN" in state
 
 
 def test_a_load_drop_is_detected_the_heat_cut_and_the_peak_found_again() -> None:

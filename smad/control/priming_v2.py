@@ -125,6 +125,15 @@ class PrimingV2Controller(PrimingController):
         self.hold_records = 0            # thermometer readings since the last anchoring
         self.observer_on = False
 
+    def _set(self, state: State) -> None:
+        super()._set(state)
+        if state not in (State.MAINTAIN, State.ACTUATE):
+            # P_d was learned at the hold: it is no answer for a preheat from cold, and left in the
+            # estimator it would bias T̃ away from T_amb while cooling (COOLDOWN ends on T̃ ≈ T_amb)
+            self.inner.disturbance_w = 0.0
+            self.observer_on = False
+            self.phase = HOLD
+
     # ------------------------------------------------------------------ MAINTAIN
     def _command(self, command: Command, k: int, transitions: list[Transition]) -> None:
         if command is Command.ACTUATE:

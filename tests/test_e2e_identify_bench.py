@@ -93,10 +93,9 @@ def test_resistance_plan_on_the_daemon(daemon: tuple[Path, Path], capsys: pytest
     assert dropouts <= late, (dropouts, late)   # each one a duty the board got after its period began
     starts = [e for e in rec.events if e["kind"] == "hold-start"]
     assert [e["t_s"] for e in starts] == pytest.approx([e["t0_s"] for e in data.manifest["trials"]], abs=1e-6)
-    with Client(sock, timeout_s=5) as c:
-        st = c.request("status")
-    assert st["state"] == "IDLE" and st["hold"] is None
-    assert st["recording"] and st["recording"] != session   # a fresh session recording after the plan
+    # a fresh session recording after the plan (status shows it from the period after record-start)
+    st = _wait(sock, lambda st: st["recording"] is not None, 1.0)
+    assert st["state"] == "IDLE" and st["hold"] is None and st["recording"] != session
 
 
 def test_bridge_plan_on_the_daemon(daemon: tuple[Path, Path], capsys: pytest.CaptureFixture[str]) -> None:

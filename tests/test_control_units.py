@@ -74,7 +74,8 @@ def drive(ctl, wire: SimpleWire, n: int, commands: dict[int, Command] | None = N
 
 # ---------------------------------------------------------------- registry
 def test_registry_builds_every_named_controller() -> None:
-    assert set(controller_names()) == {"priming", "no-priming", "probing-half", "probing-minus", "probing-bangbang"}
+    assert set(controller_names()) == {"priming", "priming-v2", "no-priming", "probing-half", "probing-minus",
+                                       "probing-bangbang"}
     for name in controller_names():
         ctl = make_controller(CFG, name)
         assert ctl.name == name

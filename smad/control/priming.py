@@ -110,18 +110,24 @@ class PrimingController(ControllerCore):
             self._ramp(self.ceiling_c, self.actuation_rate_c_s)
 
     def _preheat(self, k: int, transitions: list[Transition]) -> None:
+        # (the record of the ARM step is from a duty-0 period: no sample, so no false trg.R)
+        self._search_peak(k, transitions, self.preheat_rate_c_s, "preheat")
+
+    def _search_peak(self, k: int, transitions: list[Transition], rate_c_s: float, stage: str) -> bool:
+        """One step of the T_ref ramp that looks for the resistance peak: True at trg.R (MAINTAIN
+        entered); FAULT once T_ref passes the top of the window where a peak can lie."""
         if self.t_top_c > self.t_top_max_c:
             self.t_top_max_c = self.t_top_c
-        # (the record of the ARM step is from a duty-0 period: no sample, so no false trg.R)
         if self.detector.update(self.r_ohm, self.t_on_c):
             self._enter_maintain(k, transitions)
-            return
+            return True
         if self.t_ref_c > self.peak_window_c[1]:
-            self._fault_now(k, transitions, "preheat found no resistance peak",
+            self._fault_now(k, transitions, f"{stage} found no resistance peak",
                             {"t_ref_c": self.t_ref_c, "t_est_c": self.inner.temp_c,
                              "limit_c": self.peak_window_c[1]})
-            return
-        self.t_ref_c += self.preheat_rate_c_s * self.dt_s
+            return False
+        self.t_ref_c += rate_c_s * self.dt_s
+        return False
 
     def _enter_maintain(self, k: int, transitions: list[Transition]) -> None:
         inv = self.inverse

@@ -245,18 +245,9 @@ class PrimingV2Controller(PrimingController):
         self.t_ref_c = self.inner.temp_c
 
     def _search(self, k: int, transitions: list[Transition]) -> None:
-        if self.t_top_c > self.t_top_max_c:
-            self.t_top_max_c = self.t_top_c
-        if self.detector.update(self.r_ohm, self.t_on_c):
+        # trg.R logs MAINTAIN -> MAINTAIN with the new peak and re-anchors the thermometer
+        if self._search_peak(k, transitions, self.reprime_rate_c_s, "re-prime"):
             self.reprimes += 1
-            self._enter_maintain(k, transitions)     # logs MAINTAIN -> MAINTAIN "trg.R" with the new peak
-            return
-        if self.t_ref_c > self.peak_window_c[1]:
-            self._fault_now(k, transitions, "re-prime found no resistance peak",
-                            {"t_ref_c": self.t_ref_c, "t_est_c": self.inner.temp_c,
-                             "limit_c": self.peak_window_c[1]})
-            return
-        self.t_ref_c += self.reprime_rate_c_s * self.dt_s
 
     def _set_phase(self, phase: int, k: int, transitions: list[Transition], reason: str) -> None:
         values = {"phase_from": float(self.phase), "phase_to": float(phase), "innovation_c": self.innovation_c,

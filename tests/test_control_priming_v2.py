@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numpy as np
 import pytest
 
 from smad.config import load_config, with_overrides
@@ -19,19 +20,25 @@ SHORT = {"trial.actuate_at_s": 20.0, "trial.actuate_s": 3.0, "trial.cooldown_s":
 CFG = with_overrides(load_config(), SHORT)
 
 
-def test_t_buffer_and_k_e_are_derived_from_the_stress_rate_and_the_inner_pole() -> None:
+def test_t_buffer_and_k_e_are_derived_from_the_load_change_the_detector_and_the_inner_pole() -> None:
     ctl = make_controller(CFG, "priming-v2")
     v2 = CFG["controller"]["priming_v2"]
     slope = ctl.derived["peak_slope_c_mpa"]
     assert 0.15 < slope < 0.2                     # df/dσ of the model (Table 5.5: ≈ 0.17 °C/MPa)
-    latency_s = (v2["detect_periods"] + 1) / CFG["rates"]["pwm_hz"]
-    assert ctl.t_buffer_c == pytest.approx(slope * v2["max_stress_rate_mpa_s"] * latency_s + v2["noise_margin_c"])
+    # the CUSUM needs a few periods of the raised-cosine change; the heat goes off one period later
+    k = ctl.derived["detect_periods"]
+    assert 3 <= k <= 8
+    t_cut = (k + 1) / CFG["rates"]["pwm_hz"]
+    moved = 0.5 * v2["load_step_mpa"] * (1.0 - math.cos(math.pi * t_cut / v2["load_step_s"]))
+    assert ctl.t_buffer_c == pytest.approx(slope * moved + v2["noise_margin_c"])
     assert ctl.t_buffer_c != CFG["controller"]["t_buffer_c"]
     assert ctl.inner.closed_loop_pole == pytest.approx(v2["inner_pole"])
-    # a faster load change to survive needs a wider buffer
-    faster = make_controller(with_overrides(CFG, {"controller.priming_v2.max_stress_rate_mpa_s": 352.0}),
-                             "priming-v2")
-    assert faster.t_buffer_c > ctl.t_buffer_c + 3.0
+    # a faster load change, or a less sensitive detector, needs a wider buffer
+    for key, value in (("load_step_s", 0.25), ("cusum_alarm_fall_c", 1.6)):
+        wider = make_controller(with_overrides(CFG, {f"controller.priming_v2.{key}": value}), "priming-v2")
+        assert wider.t_buffer_c > ctl.t_buffer_c + 1.0, key
+    with pytest.raises(ValueError, match="never flags"):
+        make_controller(with_overrides(CFG, {"controller.priming_v2.cusum_drift_c": 10.0}), "priming-v2")
 
 
 @pytest.mark.parametrize(("key", "value", "named"), [
@@ -119,11 +126,34 @@ def test_a_load_drop_is_detected_the_heat_cut_and_the_peak_found_again() -> None
     assert run.metrics["t_ad_s"] <= 0.2
 
 
-@pytest.mark.parametrize(("condition", "stress"), [("B", 189.0), ("R", 189.0), ("R", 277.0)])
-def test_doors_ambient_ramps_and_supply_sags_are_not_mistaken_for_load_changes(condition: str, stress: float) -> None:
-    spec = single_spec(CFG, "priming-v2", condition, None, stress, seed=11)
+@pytest.mark.parametrize(("condition", "stress", "seed"), [
+    ("B", 189.0, 11), ("R", 189.0, 11), ("R", 277.0, 11),
+    # seeds where the observer's own full correction once read as a load change (review, fixed)
+    ("R", 101.0, 1288650248), ("R", 189.0, 259868103), ("R", 189.0, 454272743),
+])
+def test_doors_ambient_ramps_and_supply_sags_are_not_mistaken_for_load_changes(
+        condition: str, stress: float, seed: int) -> None:
+    spec = single_spec(CFG, "priming-v2", condition, None, stress, seed=seed)
     run = simulate_trials(CFG, [spec])[0]
     assert run.sim.observables["reprimes"][-1] == 0
     assert not any("load change" in tr.reason for tr in run.sim.transitions)
     assert not run.metrics["unintended_actuation"] and not run.metrics["faulted"]
     assert math.isfinite(run.metrics["t_ad_s"]) and run.metrics["t_ad_s"] <= 0.2
+
+
+def test_actuate_in_the_middle_of_a_re_prime_stays_below_the_lightest_loads_ceiling() -> None:
+    from smad.control.base import Command
+    from smad.sim.loop import simulate
+    from smad.sim.scenario import Scenario
+
+    t_change = 12.0
+    scenario = Scenario(tamb_c=0.0, stress_mpa=277.0, stress_changes=((t_change, 101.0),))
+    ctl = make_controller(CFG, "priming-v2")
+    res = simulate(CFG, ctl, scenario, seed=5, duration_s=t_change + 3.0,
+                   commands=((2.0, Command.ARM), (t_change + 0.45, Command.ACTUATE)))
+    reasons = [tr.reason for tr in res.transitions]
+    assert any(r.startswith("cool: load change") for r in reasons)
+    ceiling = ctl.inverse.t_peak_c(ctl.stress_lo_mpa) + ctl.actuation_overshoot_c
+    assert ctl.ceiling_c == pytest.approx(ceiling)            # not the 277 MPa peak + overshoot
+    after = np.asarray(res.t_s) > t_change + 0.45
+    assert float(np.max(np.asarray(res.truth_temp_c)[after])) < ceiling + 5.0

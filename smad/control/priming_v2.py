@@ -24,10 +24,12 @@ What changes is how MAINTAIN knows where the wire is (DESIGN.md §7, thesis chap
    (the wire is still primed or cooling toward it); the observable `phase_code` tells the
    sub-phase (0 hold, 1 cool, 2 search) and every re-prime is logged as a transition.
 3. **T_buffer and K_e are derived, not tuned** (chapter 8, third point):
-       T_buffer = max|df/dσ| · σ̇_max · (detect + 1) periods + noise_margin_c
-   the distance the peak can move toward the wire before the heat is cut; and K_e from the inner
-   loop's closed-loop pole `inner_pole` (0 = deadbeat), checked against the power the actuation ramp
-   needs at the coldest ambient and the heaviest load.
+       T_buffer = max|df/dσ| · Δσ(t_cut) + noise_margin_c
+   the distance the peak moves toward the wire before the heat is cut: Δσ(t) is the fastest load
+   change to survive (a raised cosine of load_step_mpa over load_step_s) and t_cut the period after
+   this controller's own CUSUM flags it (computed from cusum_drift_c/cusum_alarm_fall_c, so a
+   less sensitive detector gets a wider buffer). K_e follows from the inner loop's closed-loop pole
+   `inner_pole` (0 = deadbeat); the actuation ramp's power is checked against P_max.
 4. **V_s is fed forward** every period from the latest measured V_s (dc = R·P/V_s², 6.4), and the
    observer's power input is V_s²/R of the period, so a sag is a known input, not a disturbance.
 
@@ -60,18 +62,22 @@ class PrimingV2Controller(PrimingController):
         v2 = cfg["controller"]["priming_v2"]
         self.observer_tau_s = float(v2["observer_tau_s"])
         self.cusum_drift_c = float(v2["cusum_drift_c"])
-        self.cusum_alarm_c = float(v2["cusum_alarm_c"])
+        self.cusum_alarm_fall_c = float(v2["cusum_alarm_fall_c"])
+        self.cusum_alarm_rise_c = float(v2["cusum_alarm_rise_c"])
+        self.rise_settle_periods = round(float(v2["rise_settle_s"]) / self.dt_s)
         self.settle_periods = int(v2["settle_periods"])
         self.cool_min_s = float(v2["cool_min_s"])
         self.cool_max_s = float(v2["cool_max_s"])
         self.reprime_rate_c_s = float(v2["reprime_rate_c_s"])
-        self.max_stress_rate_mpa_s = float(v2["max_stress_rate_mpa_s"])
-        self.detect_periods = int(v2["detect_periods"])
+        self.load_step_mpa = float(v2["load_step_mpa"])
+        self.load_step_s = float(v2["load_step_s"])
         self.noise_margin_c = float(v2["noise_margin_c"])
         self.inner_pole = float(v2["inner_pole"])
         self.coldest_ambient_c = float(v2["coldest_ambient_c"])
-        for key, value in (("observer_tau_s", self.observer_tau_s), ("cusum_alarm_c", self.cusum_alarm_c),
-                           ("reprime_rate_c_s", self.reprime_rate_c_s), ("cool_max_s", self.cool_max_s)):
+        for key, value in (("observer_tau_s", self.observer_tau_s), ("cusum_alarm_fall_c", self.cusum_alarm_fall_c),
+                           ("cusum_alarm_rise_c", self.cusum_alarm_rise_c),
+                           ("reprime_rate_c_s", self.reprime_rate_c_s), ("cool_max_s", self.cool_max_s),
+                           ("load_step_mpa", self.load_step_mpa), ("load_step_s", self.load_step_s)):
             if not value > 0.0:
                 raise ValueError(f"controller.priming_v2.{key} must be > 0, got {value}")
         if not 0.0 <= self.inner_pole < 1.0:
@@ -90,13 +96,17 @@ class PrimingV2Controller(PrimingController):
             (inv.t_peak_c(lo + (i + 1) * (hi - lo) / steps) - inv.t_peak_c(lo + i * (hi - lo) / steps))
             / ((hi - lo) / steps) for i in range(steps)
         )
-        latency_s = (self.detect_periods + 1) * self.dt_s
-        self.t_buffer_c = slope_c_mpa * self.max_stress_rate_mpa_s * latency_s + self.noise_margin_c
+        self.detect_periods = self._detection_periods()
+        # the heat goes off the period after the alarm; by then the peak has come this much closer
+        self.t_buffer_c = slope_c_mpa * self._load_moved_mpa((self.detect_periods + 1) * self.dt_s) \
+            + self.noise_margin_c
         a = self.inner.a
         self.k_e = (1.0 - self.inner_pole) / (1.0 - a) - 1.0
-        # the actuation ramp at the coldest chamber and the heaviest load must fit under P_max
+        # power check (not a K_e bound): the actuation ramp up to its ceiling at the heaviest load
+        # and the coldest chamber must fit under P_max with 20 % more convection than modelled
         m = self.model
-        ramp_w = (m.conductance_w_c * (inv.t_peak_c(hi) - self.coldest_ambient_c)
+        ceiling_c = inv.t_peak_c(hi) + self.actuation_overshoot_c
+        ramp_w = (1.2 * m.conductance_w_c * (ceiling_c - self.coldest_ambient_c)
                   + m.heat_capacity_j_c * self.actuation_rate_c_s)
         if ramp_w > self.power_limit_w:
             raise ValueError(f"controller.power_limit_w {self.power_limit_w} W is below the {ramp_w:.1f} W the "
@@ -108,8 +118,33 @@ class PrimingV2Controller(PrimingController):
         self.gain_t = a + 1.0 - 2.0 * p                 # °C per °C of innovation
         self.gain_p_w = (1.0 - p) ** 2 / b              # W per °C of innovation
         self.derived = {"t_buffer_c": self.t_buffer_c, "k_e": self.k_e, "peak_slope_c_mpa": slope_c_mpa,
+                        "detect_periods": self.detect_periods,
                         "observer_gain_t": self.gain_t, "observer_gain_p_w_c": self.gain_p_w,
                         "actuation_ramp_power_w": ramp_w}
+
+    def _load_moved_mpa(self, t_s: float) -> float:
+        """How far the fastest load change has gone t_s after it began: weights going off smoothly,
+        a raised cosine of load_step_mpa over load_step_s (6.3.2.2: ≈176 MPa in ≈1 s; peak rate
+        π/2 · 176 ≈ 276 MPa/s)."""
+        x = min(max(t_s / self.load_step_s, 0.0), 1.0)
+        return 0.5 * self.load_step_mpa * (1.0 - math.cos(math.pi * x))
+
+    def _detection_periods(self) -> int:
+        """Periods until this controller's own CUSUM flags that load change: the thermometer reads
+        the falling stress as cooling at frozen_temp_per_stress (°C/MPa) at the peak's fraction."""
+        inv = self.inverse
+        mid = 0.5 * (self.stress_lo_mpa + self.stress_hi_mpa)
+        temp_per_mpa = inv.frozen_temp_per_stress(inv.xi_heat(inv.t_peak_c(mid), mid))
+        g, moved, k = 0.0, 0.0, 0
+        while g <= self.cusum_alarm_fall_c:
+            k += 1
+            if k * self.dt_s > self.load_step_s:
+                raise ValueError("controller.priming_v2: the CUSUM (cusum_drift_c, cusum_alarm_fall_c) never "
+                                 f"flags a {self.load_step_mpa} MPa load change over {self.load_step_s} s")
+            now = self._load_moved_mpa(k * self.dt_s)
+            g = max(0.0, g + temp_per_mpa * (now - moved) - self.cusum_drift_c)
+            moved = now
+        return k
 
     def _reset_outer(self) -> None:
         super()._reset_outer()
@@ -123,7 +158,7 @@ class PrimingV2Controller(PrimingController):
         self.phase_since_k = 0
         self.reprimes = 0
         self.hold_records = 0            # thermometer readings since the last anchoring
-        self.observer_on = False
+        self._own_correction_c = self._prev_correction_c = 0.0   # what the observer moved T̃ by
 
     def _set(self, state: State) -> None:
         super()._set(state)
@@ -131,14 +166,19 @@ class PrimingV2Controller(PrimingController):
             # P_d was learned at the hold: it is no answer for a preheat from cold, and left in the
             # estimator it would bias T̃ away from T_amb while cooling (COOLDOWN ends on T̃ ≈ T_amb)
             self.inner.disturbance_w = 0.0
-            self.observer_on = False
             self.phase = HOLD
 
     # ------------------------------------------------------------------ MAINTAIN
     def _command(self, command: Command, k: int, transitions: list[Transition]) -> None:
-        if command is Command.ACTUATE:
-            self.phase = HOLD        # actuation ramps from wherever the re-prime had got to
+        reprime = command is Command.ACTUATE and self.phase != HOLD
         super()._command(command, k, transitions)
+        if reprime:
+            # mid re-prime the stress is not known: the actuation ramps from wherever the search
+            # had got to, and no higher than the lightest load's peak + overshoot (a drop's old
+            # ceiling would heat a lightened wire ~35 °C past what actuating it needs)
+            lightest_c = self.inverse.t_peak_c(self.stress_lo_mpa) + self.actuation_overshoot_c
+            self.ceiling_c = min(self.ceiling_c, lightest_c)
+            self.phase = HOLD
 
     def _enter_maintain(self, k: int, transitions: list[Transition]) -> None:
         super()._enter_maintain(k, transitions)
@@ -150,7 +190,7 @@ class PrimingV2Controller(PrimingController):
         self.cusum_hi = self.cusum_lo = 0.0
         self.innovation_c = self._last_innovation = math.nan   # the thermometer was re-anchored
         self.hold_records = 0
-        self.observer_on = True
+        self._own_correction_c = self._prev_correction_c = 0.0
         self.t_ref_c = self.t_peak_c - self.t_buffer_c
 
     def _outer(self, k: int, transitions: list[Transition]) -> None:
@@ -165,6 +205,7 @@ class PrimingV2Controller(PrimingController):
             return
         if self.t_top_c > self.t_top_max_c:
             self.t_top_max_c = self.t_top_c
+        self._prev_correction_c, self._own_correction_c = self._own_correction_c, 0.0
         self._observe()
         if self.phase == HOLD:
             if self._load_changed():
@@ -172,8 +213,8 @@ class PrimingV2Controller(PrimingController):
                 return
             self.t_ref_c = self.t_peak_c - self.t_buffer_c
         else:  # COOL: wait at the measuring duty until the load has settled
-            quiet = math.isfinite(self.innovation_c) and abs(self.innovation_c - self._last_innovation) < \
-                self.cusum_drift_c
+            change = self.innovation_c - self._last_innovation     # NaN unless both records measured R
+            quiet = abs(change) < self.cusum_drift_c
             self.quiet_periods = self.quiet_periods + 1 if quiet else 0
             waited_s = (k - self.phase_since_k) * self.dt_s
             if waited_s >= self.cool_max_s or (waited_s >= self.cool_min_s
@@ -184,40 +225,44 @@ class PrimingV2Controller(PrimingController):
         """The R thermometer and, while holding, the observer update (module docstring, point 1)."""
         self._last_innovation = self.innovation_c
         if not self.r_ohm > 0.0:
+            # no usable sample: nothing measured, and no change to compare the next reading with
+            self.innovation_c = math.nan
             return
         inv = self.inverse
         r_model = self.r_ohm / self.c_scaling
         self.r_old_ohm = r_model
+        # Past the point where the frozen branch meets the heating branch R falls as the wire heats,
+        # so there the frozen-branch reading is a lower bound of the true temperature: it is used as
+        # it is (capping it would read the wire cooler, the unsafe direction).
         t_r = _frozen_branch_temp_c(inv, r_model, self.stress_est_mpa, self.xi_est)
-        # beyond where the frozen branch meets the heating branch the wire is transforming: the
-        # thermometer cannot read that (R falls with T there), so it reads at least that point
-        t_resume = _resume_temp_c(inv, self.stress_est_mpa, self.xi_est)
-        if self.xi_est < 1.0 and t_r > t_resume:
-            t_r = t_resume
-        if inv.xi_heat(self.t_top_c, self.stress_est_mpa) < self.xi_est and self.phase == HOLD:
-            # the estimate itself says the wire went onto the heating branch: believe it (hotter)
-            t_r = max(t_r, self.t_on_c)
         self.t_r_c = t_r
         e = t_r - self.t_on_c
         self.innovation_c = e
-        if self.phase != HOLD or not self.observer_on:
+        if self.phase != HOLD:
             return
         inner = self.inner
-        correction_c = self.gain_t * e
-        if t_r > self.t_peak_c - 0.5 * self.t_buffer_c and e > 0.0:
-            # half the buffer gone: believe the thermometer at once, so C_inner cuts the heat now
-            # instead of over the observer's time constant (a convection lull heats ~1 °C per 0.1 s)
-            correction_c = e
-        inner.temp_c += correction_c
-        inner.disturbance_w += self.gain_p_w * e
+        if e < 0.0 and self.cusum_lo > 0.0:
+            # a fall the detector is still weighing may be a load going off, not the wire cooling:
+            # do not heat for it until it is decided
+            correction_c = 0.0
+        else:
+            correction_c = self.gain_t * e
+            if t_r > self.t_peak_c - 0.5 * self.t_buffer_c and e > 0.0:
+                # half the buffer gone: believe the thermometer at once, so C_inner cuts the heat now
+                # instead of over the observer's time constant (a convection lull heats ~1 °C / 0.1 s)
+                correction_c = e
+            inner.temp_c += correction_c
+            inner.disturbance_w += self.gain_p_w * e
+        self._own_correction_c = correction_c
         # the fraction only falls, and only where the (corrected) hottest point meets the heating branch
         xi_top = inv.xi_heat(self.t_top_c + correction_c, self.stress_est_mpa)
         if xi_top < self.xi_est:
             self.xi_est = xi_top
 
     def _load_changed(self) -> bool:
-        """Two-sided CUSUM on the innovation's change per period: the observer follows heat within
-        its time constant, so heat moves the innovation slowly; a load change moves it fast."""
+        """Two-sided CUSUM on the innovation's change per period that the observer's own correction
+        does not explain: the observer follows heat within its time constant, so heat moves it
+        slowly; a load change moves it fast."""
         e, e_prev = self.innovation_c, self._last_innovation
         if not (math.isfinite(e) and math.isfinite(e_prev)):
             return False
@@ -226,11 +271,17 @@ class PrimingV2Controller(PrimingController):
         self.hold_records += 1
         if self.hold_records <= self.settle_periods:
             return False
-        d = e - e_prev
+        # moving T̃ by c moves the next innovation by -c: that is the observer, not the wire
+        d = e - (e_prev - self._prev_correction_c)
         drift = self.cusum_drift_c
         self.cusum_hi = max(0.0, self.cusum_hi + d - drift)
         self.cusum_lo = max(0.0, self.cusum_lo - d - drift)
-        return self.cusum_hi > self.cusum_alarm_c or self.cusum_lo > self.cusum_alarm_c
+        # A fall is the dangerous direction (a load going off moves the peak toward the wire). A rise
+        # only costs t_AD, and heat the model does not know (h, latent heat) raises the innovation
+        # until the observer has learned it (~2 s after trg.R), so rises need more evidence and
+        # count only after rise_settle_s.
+        rise = self.cusum_hi > self.cusum_alarm_rise_c and self.hold_records > self.rise_settle_periods
+        return rise or self.cusum_lo > self.cusum_alarm_fall_c
 
     def _open_loop_duty(self) -> float | None:
         # COOL: just enough ON time to keep measuring R (the core floors 0 < duty < min_duty to min_duty)
@@ -285,13 +336,6 @@ def _frozen_branch_temp_c(inv: Any, r_model_ohm: float, stress_mpa: float, xi_m:
     rm_at0 = m.r0m_ohm - m.t0m_c * m.drm_dt_ohm_c
     r_at0 = ra_at0 + xi_m * (rm_at0 - ra_at0) + stress_mpa * r_s
     return (r_model_ohm / k - r_at0) / r_t
-
-
-def _resume_temp_c(inv: Any, stress_mpa: float, xi_m: float) -> float:
-    """Where the heating branch falls to ξ (transformation resumes): 5.12 solved for T."""
-    m = inv.model
-    xi = min(max(xi_m, 1e-9), 1.0 - 1e-9)
-    return m.b_c_per_mpa * stress_mpa + m.c_c + math.log(1.0 / xi - 1.0) / m.a_per_c
 
 
 __all__ = ["PrimingV2Controller"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -12,7 +13,7 @@ from smad.config import load_config, with_overrides
 from smad.experiments.conditions import ROBUST_RANGES, ROBUST_SAG_FACTOR, campaign_specs, draw_scenario, single_spec
 from smad.experiments.goals import controller_goals, goals, goals_markdown, judge
 from smad.experiments.protocol import plan_for_controller
-from smad.experiments.trial import run_trial
+from smad.experiments.trial import simulate_trials
 from smad.plant.environment import Ambient
 from smad.sim.board import EmulatedBoards
 from smad.sim.scenario import Scenario
@@ -76,39 +77,76 @@ def test_ambient_ramps_hold_their_end_value_and_sags_scale_the_supply() -> None:
 
 def test_an_r_trial_runs_on_its_own_plant() -> None:
     spec = single_spec(CFG, "priming-v2", "R", 0.0, 189.0, seed=2)
-    m = run_trial(CFG, spec)
     values = dict(spec.plant_overrides)
-    assert m["true_length_m"] == values["plant.wire.length_m"]
-    assert m["setting"] == "R/189MPa" and m["supply_sags"] and m["ambient_ramps"]
-    nominal = run_trial(CFG, spec.__class__(**{**spec.__dict__, "plant_overrides": ()}))
-    # another wire, supply and h: another energy bill for the same seed
-    assert abs(m["energy_primed_j"] - nominal["energy_primed_j"]) > 1.0
+    drawn, nominal = simulate_trials(CFG, [spec, dataclasses.replace(spec, plant_overrides=())])
+    assert drawn.metrics["setting"] == "R/189MPa" and drawn.metrics["supply_sags"] and drawn.metrics["ambient_ramps"]
+
+    def hold_r(run: object) -> float:
+        state = np.asarray(run.sim.state)
+        r = np.asarray(run.sim.resistance_ohm)[state == "MAINTAIN"]
+        return float(np.nanmedian(r))
+
+    assert values["plant.wire.length_m"] / CFG["plant"]["wire"]["length_m"] > 1.03   # a wire worth telling apart
+    # both wires are held a few degrees below their peak: R scales with the drawn length
+    ratio = hold_r(drawn) / hold_r(nominal)
+    assert ratio == pytest.approx(values["plant.wire.length_m"] / CFG["plant"]["wire"]["length_m"], rel=0.01)
+    # and the drawn supply is what the board measured while heating
+    vs = np.asarray(drawn.sim.supply_v)
+    assert np.nanmax(vs) == pytest.approx(values["chain.supply_v"], abs=0.4)
 
 
-def _rows(controller: str, t_ad: float, n: int = 2, **extra: object) -> list[dict]:
+def _rows(controller: str, t_ad: float, n: int = 2, conditions: str = "ABCR", **extra: object) -> list[dict]:
     rows = []
-    for cond, setting in (("A", "A/+0C/101MPa"), ("B", "B/101MPa"), ("R", "R/drop")):
+    settings = {"A": "A/+0C/101MPa", "B": "B/101MPa", "C": "C/h2l", "R": "R/drop"}
+    for cond in conditions:
         for seed in range(n):
-            rows.append({"controller": controller, "condition": cond, "setting": setting, "seed": seed,
+            rows.append({"controller": controller, "condition": cond, "setting": settings[cond], "seed": seed,
                          "t_ad_s": t_ad, "unintended_actuation": False, "faulted": False, "sv_min_pct": -0.01,
-                         "sv_max_pct": 0.02, "energy_primed_j": 100.0} | extra)
+                         "sv_max_pct": 0.02, "energy_primed_j": 100.0, "xi_deficit_max": 0.01} | extra)
     return rows
 
 
+def _verdicts(rows: list[dict]) -> dict[str, str]:
+    return {v["goal"]: v["verdict"] for v in goals(rows)["priming-v2"]["verdicts"]}
+
+
 def test_goals_judge_every_goal_from_the_rows() -> None:
-    good = _rows("priming-v2", 0.12, n=170, energy_primed_j=105.0)
-    ref = _rows("priming", 0.4, n=170)
+    good = _rows("priming-v2", 0.12, n=130, energy_primed_j=105.0)
+    ref = _rows("priming", 0.4, n=130)
     verdicts = judge(controller_goals(good + ref, "priming-v2"))
     assert [v["verdict"] for v in verdicts] == ["met"] * 6
-    assert "+5.0 %" in verdicts[-1]["measured"]
-    # one slow setting, one unintended actuation, too few trials, a wandering strain, more energy
-    bad = _rows("priming-v2", 0.12, n=2)
-    bad[-1] = bad[-1] | {"t_ad_s": 0.4, "unintended_actuation": True, "energy_primed_j": 200.0}
-    bad[0] = bad[0] | {"sv_max_pct": 0.08}
-    table = goals(bad + _rows("priming", 0.4, n=2))
-    v2 = {v["goal"]: v["verdict"] for v in table["priming-v2"]["verdicts"]}
-    assert all(verdict == "**not met**" for verdict in v2.values()), v2
-    assert math.isclose(table["priming-v2"]["quantities"]["t_ad_worst_mean_s"], 0.26)
+    assert "+5.0 %" in verdicts[-1]["measured"] and "0.0100" in verdicts[3]["measured"]
+    assert goals(good + ref)["priming"]["verdicts"][-1]["verdict"] == "n/a"    # the reference itself
+    # each defect fails its own goal, and only that one
+    cases = {
+        "mean t_AD <= 0.15 s in every setting": {"t_ad_s": 0.2},
+        ">= 500 trials incl. R, zero unintended actuations": {"unintended_actuation": True},
+        "SV within +-0.05 % in A and B": {"sv_max_pct": 0.08},
+        "energy while primed <= +10 % of priming": {"energy_primed_j": 150.0},
+    }
+    for goal, change in cases.items():
+        rows = [dict(r) for r in good]
+        cond = "A" if "SV" in goal else "R"
+        for r in rows:
+            if r["condition"] == cond:
+                r.update(change)
+        v = _verdicts(rows + ref)
+        assert v[goal] == "**not met**", goal
+        others = {k: x for k, x in v.items() if k != goal and not (goal.startswith("mean") and "spread" in k)}
+        assert all(x == "met" for x in others.values()), (goal, others)
+    # one slow trial widens its setting's std
+    rows = [dict(r) for r in good]
+    rows[0]["t_ad_s"] = 1.0
+    assert _verdicts(rows + ref)["per-setting std <= 0.05 s"] == "**not met**"
+    # without R, or with a crashed trial, the all-settings goals cannot be met
+    no_r = _rows("priming-v2", 0.12, n=170, conditions="ABC")
+    v = _verdicts(no_r + ref)
+    assert v["mean t_AD <= 0.15 s in every setting"] == "**not met**"
+    assert v[">= 500 trials incl. R, zero unintended actuations"] == "**not met**"
+    crashed = [*good, {"controller": "priming-v2", "condition": "R", "setting": "R/drop", "seed": 999, "error": "x"}]
+    assert _verdicts(crashed + ref)[">= 500 trials incl. R, zero unintended actuations"] == "**not met**"
+    table = goals(good + ref)
+    assert math.isclose(table["priming-v2"]["quantities"]["t_ad_worst_mean_s"], 0.12)
     md = goals_markdown(table)
     assert md.count("\n|") >= 10 and "`priming-v2`" in md and "R/drop" in md
 

@@ -232,7 +232,7 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
                    "disagrees with the controller's model (docs/experiments.md, robustness)")
     p.add_argument("--tamb-c", type=float, default=None,
                    help="chamber setpoint (default: environment.chamber.setpoint_c for A, the "
-                   "door-closed fridge temperature for B and C)")
+                   "door-closed fridge temperature for B and C, drawn from the seed for R)")
     p.add_argument("--stress-mpa", type=float, default=None,
                    help="(initial) wire stress, default the 2 lb load (~189 MPa; C: ~101 MPa)")
     p.add_argument("--final-stress-mpa", type=float, default=None,

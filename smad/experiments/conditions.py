@@ -233,6 +233,11 @@ def _draw_robust(cfg: Mapping[str, Any], spec: TrialSpec, rng: np.random.Generat
     return ScenarioDraw(spec.tamb_c, spec.stress_mpa, phase, (), changes, ramps, sags)
 
 
+def robust_tamb_c(seed: int) -> float:
+    """Condition R: the chamber setpoint of one trial, drawn from its seed."""
+    return float(np.random.default_rng([int(seed), _PLANT_STREAM, 1]).uniform(*ROBUST_TAMB_C))
+
+
 def robust_plant(cfg: Mapping[str, Any], seed: int) -> tuple[tuple[str, float], ...]:
     """Condition R: the true plant of one trial, drawn from its seed (ROBUST_RANGES)."""
     rng = np.random.default_rng([int(seed), _PLANT_STREAM])
@@ -284,7 +289,7 @@ def condition_specs(
                 overrides: tuple[tuple[str, float], ...] = ()
                 if condition == "R":
                     overrides = robust_plant(cfg, seed)
-                    tamb_c = float(np.random.default_rng([seed, _PLANT_STREAM, 1]).uniform(*ROBUST_TAMB_C))
+                    tamb_c = robust_tamb_c(seed)
                 specs.append(
                     TrialSpec(
                         condition=condition,
@@ -322,10 +327,12 @@ def single_spec(
     """The spec of `smad sim trial`: defaults are the chamber setpoint and the 2 lb load."""
     stresses = stress_settings_mpa(cfg)
     if tamb_c is None:
-        tamb_c = (
-            float(cfg["environment"]["chamber"]["setpoint_c"]) if condition in ("A", "R")
-            else door_closed_tamb_c(cfg)
-        )
+        if condition == "R":
+            tamb_c = robust_tamb_c(seed)   # as the campaign draws it: `--seed S` reruns campaign trial S
+        elif condition == "A":
+            tamb_c = float(cfg["environment"]["chamber"]["setpoint_c"])
+        else:
+            tamb_c = door_closed_tamb_c(cfg)
     if stress_mpa is None:
         stress_mpa = stresses[1] if condition != "C" else stresses[0]
     if condition == "C" and final_stress_mpa is None:
@@ -354,6 +361,7 @@ __all__ = [
     "draw_scenario",
     "nominal_wire",
     "robust_plant",
+    "robust_tamb_c",
     "single_spec",
     "stress_label",
     "stress_settings_mpa",

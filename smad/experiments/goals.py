@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from smad.experiments.metrics import UNINTENDED_XI_MARGIN
+
 T_AD_MEAN_MAX_S = 0.15
 T_AD_SPREAD_MAX_S = 0.05
 T_AD_STD_MAX_S = 0.05
@@ -35,6 +37,7 @@ def _finite(values: Iterable[Any]) -> np.ndarray:
 def controller_goals(rows: Sequence[Mapping[str, Any]], controller: str,
                      reference: str = "priming") -> dict[str, Any]:
     """The goal quantities of one controller (NaN where its rows do not cover a goal)."""
+    errors = sum(1 for r in rows if r.get("controller") == controller and "error" in r)
     mine = [r for r in rows if r.get("controller") == controller and "error" not in r]
     by_setting: dict[str, list[float]] = {}
     missing_t_ad = 0
@@ -51,6 +54,7 @@ def controller_goals(rows: Sequence[Mapping[str, Any]], controller: str,
     sv = _finite(max(abs(r.get("sv_min_pct", math.nan)), abs(r.get("sv_max_pct", math.nan)))
                  for r in mine if r.get("condition") in ("A", "B"))
     unintended = sum(1 for r in mine if r.get("unintended_actuation") is True)
+    deficits = _finite(r.get("xi_deficit_max") for r in mine)
     conditions = sorted({str(r.get("condition")) for r in mine})
     ref_energy = {(r["seed"], r["setting"]): r.get("energy_primed_j") for r in rows
                   if r.get("controller") == reference and "error" not in r}
@@ -61,7 +65,10 @@ def controller_goals(rows: Sequence[Mapping[str, Any]], controller: str,
     return {
         "controller": controller,
         "trials": len(mine),
+        "errors": errors,
         "conditions": conditions,
+        "missing_conditions": [c for c in GOAL_CONDITIONS if c not in conditions],
+        "xi_deficit_worst": float(np.max(deficits)) if deficits.size else math.nan,
         "settings": len(means),
         "t_ad_worst_setting": worst_mean[0],
         "t_ad_worst_mean_s": worst_mean[1],
@@ -88,6 +95,10 @@ def judge(g: Mapping[str, Any], reference: str = "priming") -> list[dict[str, st
     """One line per goal: what was measured and whether it meets the goal."""
     has_r = "R" in g["conditions"]
     n = g["trials"]
+    # the t_AD goals are over every setting of A, B, C and R: a run without one of them cannot meet them
+    covered = not g["missing_conditions"] and not g["errors"]
+    missing = (f"; no trials in {', '.join(g['missing_conditions'])}" if g["missing_conditions"] else "") + (
+        f"; {g['errors']} trials crashed" if g["errors"] else "")
 
     def fin(x: float) -> bool:
         return isinstance(x, float) and math.isfinite(x)
@@ -95,25 +106,30 @@ def judge(g: Mapping[str, Any], reference: str = "priming") -> list[dict[str, st
     lines = [
         ("mean t_AD <= 0.15 s in every setting",
          f"worst {g['t_ad_worst_mean_s']:.3f} s ({g['t_ad_worst_setting']}), best {g['t_ad_best_mean_s']:.3f} s"
-         + (f"; {g['t_ad_missing']} trials without t_AD" if g["t_ad_missing"] else ""),
-         (g["t_ad_worst_mean_s"] <= T_AD_MEAN_MAX_S and not g["t_ad_missing"]) if fin(g["t_ad_worst_mean_s"])
-         else None),
-        ("spread of setting means <= 0.05 s", f"{g['t_ad_spread_s']:.3f} s over {g['settings']} settings",
-         g["t_ad_spread_s"] <= T_AD_SPREAD_MAX_S if fin(g["t_ad_spread_s"]) else None),
+         + (f"; {g['t_ad_missing']} trials without t_AD" if g["t_ad_missing"] else "") + missing,
+         (g["t_ad_worst_mean_s"] <= T_AD_MEAN_MAX_S and not g["t_ad_missing"] and covered)
+         if fin(g["t_ad_worst_mean_s"]) else None),
+        ("spread of setting means <= 0.05 s",
+         f"{g['t_ad_spread_s']:.3f} s over {g['settings']} settings" + missing,
+         (g["t_ad_spread_s"] <= T_AD_SPREAD_MAX_S and covered) if fin(g["t_ad_spread_s"]) else None),
         ("per-setting std <= 0.05 s",
-         f"worst {g['t_ad_worst_std_s']:.3f} s ({g['t_ad_worst_std_setting']})",
-         g["t_ad_worst_std_s"] <= T_AD_STD_MAX_S if fin(g["t_ad_worst_std_s"]) else None),
+         f"worst {g['t_ad_worst_std_s']:.3f} s ({g['t_ad_worst_std_setting']})" + missing,
+         (g["t_ad_worst_std_s"] <= T_AD_STD_MAX_S and covered) if fin(g["t_ad_worst_std_s"]) else None),
         (">= 500 trials incl. R, zero unintended actuations",
-         f"{g['unintended']} in {n} trials ({', '.join(g['conditions'])})"
-         + (f"; {g['faulted']} faulted" if g["faulted"] else ""),
-         g["unintended"] == 0 and n >= MIN_TRIALS and has_r),
+         f"{g['unintended']} in {n} trials ({', '.join(g['conditions'])}); worst ξ deficit "
+         f"{g['xi_deficit_worst']:.4f} (flagged above {UNINTENDED_XI_MARGIN})"
+         + (f"; {g['faulted']} faulted" if g["faulted"] else "")
+         + (f"; {g['errors']} trials crashed" if g["errors"] else ""),
+         g["unintended"] == 0 and n >= MIN_TRIALS and has_r and not g["errors"]),
         ("SV within +-0.05 % in A and B",
          f"worst trial +-{g['sv_ab_worst_pct']:.3f} %, mean +-{g['sv_ab_mean_pct']:.3f} %",
          g["sv_ab_worst_pct"] <= SV_MAX_PCT if fin(g["sv_ab_worst_pct"]) else None),
         (f"energy while primed <= +10 % of {reference}",
-         (f"{100.0 * (g['energy_vs_reference'] - 1.0):+.1f} % over {g['energy_pairs']} paired trials"
+         ("the reference" if g["controller"] == reference else
+          f"{100.0 * (g['energy_vs_reference'] - 1.0):+.1f} % over {g['energy_pairs']} paired trials"
           if fin(g["energy_vs_reference"]) else "no paired trials"),
-         g["energy_vs_reference"] <= ENERGY_MAX_RATIO if fin(g["energy_vs_reference"]) else None),
+         None if g["controller"] == reference or not fin(g["energy_vs_reference"])
+         else g["energy_vs_reference"] <= ENERGY_MAX_RATIO),
     ]
     return [{"goal": a, "measured": b, "verdict": _verdict(c)} for a, b, c in lines]
 

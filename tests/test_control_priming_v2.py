@@ -157,3 +157,14 @@ def test_actuate_in_the_middle_of_a_re_prime_stays_below_the_lightest_loads_ceil
     assert ctl.ceiling_c == pytest.approx(ceiling)            # not the 277 MPa peak + overshoot
     after = np.asarray(res.t_s) > t_change + 0.45
     assert float(np.max(np.asarray(res.truth_temp_c)[after])) < ceiling + 5.0
+
+
+def test_a_convection_gust_that_cools_the_held_wire_is_not_a_load_change() -> None:
+    # full protocol: in this trial convection cools the primed wire by ~5 °C over a second just
+    # before the command; holding the observer back on the first hint of a fall once let that
+    # grow into a "load change", a re-prime and a t_AD of 0.84 s
+    cfg = load_config()
+    spec = single_spec(cfg, "priming-v2", "A", -30.0, 277.0, seed=465476981)
+    run = simulate_trials(cfg, [spec])[0]
+    assert not any("load change" in tr.reason for tr in run.sim.transitions)
+    assert run.metrics["t_ad_s"] <= 0.2 and not run.metrics["unintended_actuation"]

@@ -241,9 +241,10 @@ class PrimingV2Controller(PrimingController):
         if self.phase != HOLD:
             return
         inner = self.inner
-        if e < 0.0 and self.cusum_lo > 0.0:
-            # a fall the detector is still weighing may be a load going off, not the wire cooling:
-            # do not heat for it until it is decided
+        if e < 0.0 and self.cusum_lo > 0.5 * self.cusum_alarm_fall_c:
+            # a fall the detector is already half sure of may be a load going off, not the wire
+            # cooling: do not heat for it until it is decided. (Holding back on any evidence would
+            # let a convection gust, which the observer follows, grow into a false alarm.)
             correction_c = 0.0
         else:
             correction_c = self.gain_t * e

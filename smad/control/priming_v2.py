@@ -248,9 +248,12 @@ class PrimingV2Controller(PrimingController):
             correction_c = 0.0
         else:
             correction_c = self.gain_t * e
-            if t_r > self.t_peak_c - 0.5 * self.t_buffer_c and e > 0.0:
-                # half the buffer gone: believe the thermometer at once, so C_inner cuts the heat now
-                # instead of over the observer's time constant (a convection lull heats ~1 °C / 0.1 s)
+            if e > 0.5 * self.t_buffer_c:
+                # the wire is hotter than planned by half the buffer: believe the thermometer at
+                # once, so C_inner cuts the heat now instead of over the observer's time constant
+                # (a convection lull heats ~1 °C / 0.1 s). Judged on the innovation, i.e. against
+                # the estimate at the same instant of the period (the ON window runs ~1.5 °C above
+                # the period's start, where T_ref applies).
                 correction_c = e
             inner.temp_c += correction_c
             inner.disturbance_w += self.gain_p_w * e

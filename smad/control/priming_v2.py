@@ -15,14 +15,16 @@ What changes is how MAINTAIN knows where the wire is (DESIGN.md §7, thesis chap
    as measured by R, not as predicted by a model of h.
 2. **Load changes are detected, not inferred.** R cannot tell more stress from more heat at one
    instant; the thesis resolves that with Ψ and the open-loop T̃. v2 uses the time scale instead:
-   heat moves the thermometer at most ~0.2 °C per period; a load going on or off (176 MPa in ≈1 s)
-   moves it ~1 °C per period. A two-sided CUSUM on the observer's innovation flags the change
-   within 2-3 periods. Then: the heat goes to the minimum measuring duty at once (a drop moves the
-   peak down at up to 48 °C/s), the observer is frozen while the load settles, and the peak is
-   searched again from below at `reprime_rate_c_s` (slower than PREHEAT: a sharper peak), which
-   re-anchors c_scaling, σ̂ and the thermometer at the new stress. The state stays MAINTAIN
-   (the wire is still primed or cooling toward it); the observable `phase_code` tells the
-   sub-phase (0 hold, 1 cool, 2 search) and every re-prime is logged as a transition.
+   heat the observer has not learned yet moves the thermometer by tenths of a degree per period;
+   weights going off (176 MPa in ≈1 s) move it by ≈0.5-1 °C per period. A two-sided CUSUM on the
+   change of the innovation that the observer's own correction does not explain flags the change
+   in 4.5-8 periods (falls: the dangerous direction, alarm cusum_alarm_fall_c; rises need more and
+   count only rise_settle_s after trg.R). Then the duty goes to the minimum measuring duty, the
+   observer is frozen while the load settles, and the peak is searched again from below at
+   `reprime_rate_c_s` (slower than PREHEAT: less overshoot past the new peak), which re-anchors
+   c_scaling, σ̂ and the thermometer at the new stress. The state stays MAINTAIN (the wire is still
+   primed or cooling toward it); the observable `phase_code` tells the sub-phase (0 hold, 1 cool,
+   2 search) and every step is logged as a transition.
 3. **T_buffer and K_e are derived, not tuned** (chapter 8, third point):
        T_buffer = max|df/dσ| · Δσ(t_cut) + noise_margin_c
    the distance the peak moves toward the wire before the heat is cut: Δσ(t) is the fastest load
@@ -30,8 +32,9 @@ What changes is how MAINTAIN knows where the wire is (DESIGN.md §7, thesis chap
    this controller's own CUSUM flags it (computed from cusum_drift_c/cusum_alarm_fall_c, so a
    less sensitive detector gets a wider buffer). K_e follows from the inner loop's closed-loop pole
    `inner_pole` (0 = deadbeat); the actuation ramp's power is checked against P_max.
-4. **V_s is fed forward** every period from the latest measured V_s (dc = R·P/V_s², 6.4), and the
-   observer's power input is V_s²/R of the period, so a sag is a known input, not a disturbance.
+4. **V_s is fed forward** as in every smad controller (dc = R·P/V_s² with the latest measured V_s,
+   6.4; the estimator's power is the period's V_s²/R), so a sag is a known input; what the supply
+   model still gets wrong ends up in P_d.
 
 Everything else (Ψ tables, thermal guard, peak detector) is inherited from PrimingController.
 """

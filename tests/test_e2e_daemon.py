@@ -24,13 +24,17 @@ pytestmark = pytest.mark.slow
 SETTINGS = [
     "environment.chamber.setpoint_c=0", "board.virtual.seed=11", "board.virtual.chamber_phase=0.25",
 ]
+# A loaded 2-core CI machine once stalled the daemon for 120 ms right after start-up, and the board's
+# 3-period fail-safe rightly latched before ARM. The fail-safe is tested in test_faults.py and the
+# board e2e tests; these tests are about the daemon around it, so the board gets a little slack.
+SLACK = ["board.max_stale_periods=8", "board.comm_timeout_ms=250"]
 
 
 def _start(tmp_path: Path, extra: list[str] = ()) -> tuple[subprocess.Popen, Path]:
     sock = tmp_path / "smad.sock"
     cmd = [sys.executable, "-m", "smad.cli", "run", "--backend", "virtual",
            "--set", f"daemon.socket_path={sock}", "--set", f"recording.directory={tmp_path}",
-           "--set", "daemon.log_format=json", *[a for s in SETTINGS for a in ("--set", s)], *extra]
+           "--set", "daemon.log_format=json", *[a for s in [*SETTINGS, *SLACK] for a in ("--set", s)], *extra]
     log = open(tmp_path / "daemon.log", "w")  # noqa: SIM115 - lives as long as the process
     proc = subprocess.Popen(cmd, stdout=log, stderr=log)
     end = time.monotonic() + 20

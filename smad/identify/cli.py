@@ -248,14 +248,20 @@ def _convection_cmd(args: argparse.Namespace) -> int:
     return 0
 
 
-def _phase_cmd(args: argparse.Namespace) -> int:
-    from smad.identify.plots import plot_phase
-
+def _fit_inputs(args: argparse.Namespace) -> tuple[dict, Path, Path, dict, float, str]:
+    """What the phase and resistance fits start from: config, data directory, the calibration file
+    (and what it holds so far), and h with where it came from."""
     cfg = config_from_args(args)
-    directory = Path(args.directory)
     calib = _calib_path(args)
     calib_data, _ = read_calibration(calib)
     h, h_source = _resolve_h(args, cfg, calib_data)
+    return cfg, Path(args.directory), calib, calib_data, h, h_source
+
+
+def _phase_cmd(args: argparse.Namespace) -> int:
+    from smad.identify.plots import plot_phase
+
+    cfg, directory, calib, _, h, h_source = _fit_inputs(args)
     result = fits.phase_fit(directory, cfg, h, args.steady_s, args.power_model)
     note = (f"phase ({now_utc()}, {directory}): a={result.a_per_c:.5f} b={result.b_c_per_mpa:.5f} "
             f"c={result.c_c:.3f} at h={h:.2f} ({h_source})")
@@ -275,11 +281,7 @@ def _phase_cmd(args: argparse.Namespace) -> int:
 def _resistance_cmd(args: argparse.Namespace) -> int:
     from smad.identify.plots import plot_resistance
 
-    cfg = config_from_args(args)
-    directory = Path(args.directory)
-    calib = _calib_path(args)
-    calib_data, _ = read_calibration(calib)
-    h, h_source = _resolve_h(args, cfg, calib_data)
+    cfg, directory, calib, calib_data, h, h_source = _fit_inputs(args)
     abc, abc_source = _resolve_abc(args, cfg, calib_data, h)
     result = fits.resistance_fit(directory, cfg, h, abc, args.steady_s, args.power_model)
     p = result.params

@@ -322,23 +322,29 @@ def test_epoch_follows_a_drifting_board_clock() -> None:
 
 @pytest.mark.parametrize("transport", ["serial", "can"])
 def test_a_rearm_whose_ack_was_lost_is_armed_not_refused(transport: str) -> None:
-    """The board accepts REARM and its ACK is lost; the host's resend finds the board ARMED (BAD_STATE).
-    That is the host's own REARM taking effect: start() arms, as a 10 % lossy link showed it must."""
-    from smad.protocol.messages import Ack, AckResult, MsgType
+    """The board accepts REARM and its ACK is lost, and so is the ACK of the first resend: the host's third
+    try finds the board ARMED (BAD_STATE), 200 ms after the first. That is the host's own REARM taking
+    effect: start() arms, as a 10 % lossy link showed it must. Meanwhile (5 periods) the host keeps the
+    board alive with a HEARTBEAT a period: without it the board latched LINK_TIMEOUT 3 periods after arming."""
+    from smad.protocol.messages import Ack, MsgType
 
-    with board_pair(transport) as (mock, board, _events):
+    with board_pair(transport) as (mock, board, events):
         send = mock._send
         dropped: list[Any] = []
 
         def lossy(msg: Any, t_ns: int | None = None) -> None:
-            if isinstance(msg, Ack) and msg.acked_type is MsgType.REARM and msg.result is AckResult.OK and not dropped:
-                dropped.append(msg)        # the first REARM's ACK: lost on the line
+            if isinstance(msg, Ack) and msg.acked_type is MsgType.REARM and len(dropped) < 2:
+                dropped.append(msg)        # the first two REARMs' ACKs: lost on the line
                 return
             send(msg, t_ns)
 
         mock._send = lossy
         board.open()
         board.start()
-        assert dropped, "the test did not lose the REARM's ACK"
+        assert [a.result.name for a in dropped] == ["OK", "BAD_STATE"], dropped
         assert mock.state is BoardState.ARMED and not board.status().failsafe
-        assert _read_for(board, 0.1).size > 0
+        assert _read_for(board, 0.2).size > 0
+        latched = [e for e in events if e["event"] == "state" and e["to"] == "FAILSAFE"]
+        assert not latched, latched
+        assert mock.state is BoardState.ARMED
+        assert board.status().counters["startup_heartbeats"] >= 4

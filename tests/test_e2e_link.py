@@ -196,12 +196,10 @@ def test_a_v1_board_drives_one_channel_and_refuses_two(tmp_path: Path) -> None:
 HEAVY_LOSS_S = 30.0
 
 
-# Known cause, not fixed this session (a finding, the assertions stay as they are): at 10 % loss the
-# ACK of the start-up REARM is lost about one start in ten. The board is armed from that REARM and
-# counts liveness from it, but the host sends no duty until the REARM's resend is answered (100+ ms),
-# so the board's 3-period link timeout latches at period 0. The fix is heartbeats from the moment
-# REARM is sent. Seen in 2 of 3 clean-clone CI runs on CAN.
-@pytest.mark.xfail(strict=False, reason="start-up at 10 % loss: no heartbeat while a lost REARM ACK is resent")
+# At 10 % loss the ACK of the start-up REARM is lost about one start in ten. The board is armed from that
+# REARM and counts liveness from it; the host resends it after 100 ms, and until its control loop starts
+# it sends a HEARTBEAT each period (remote.py `_send_keepalive`): without them the board's 3-period link
+# timeout latched at period 0 (2 of 3 clean-clone CI runs on CAN).
 @pytest.mark.parametrize("transport", TRANSPORTS)
 def test_ten_percent_loss_holds_the_wire_and_warns_once_a_minute(rig: DaemonRig, transport: str) -> None:
     """10 % of frames dropped each way (CAN corrupts nothing: its controller resends those): the daemon
@@ -224,6 +222,7 @@ def test_ten_percent_loss_holds_the_wire_and_warns_once_a_minute(rig: DaemonRig,
             assert c.request("status")["duty_applied"] == 0.0   # ... and the wire off
         else:
             assert st["state"] == "MAINTAIN", (st["state"], st["board_counters"])
+        k_stop = c.request("status")["period_index"]
     assert d.shutdown() == 0, d.log_tail()
     mock.stop()
     bc = st["board_counters"]
@@ -234,8 +233,13 @@ def test_ten_percent_loss_holds_the_wire_and_warns_once_a_minute(rig: DaemonRig,
     # the duties reached the board in time: its fail-safe on host silence (unchanged) may only have acted
     # if the host really was silent, i.e. the daemon's loop itself was held off the CPU for more than
     # max_stale_periods - 1 periods (a loaded machine: both real-time processes stalled at once)
+    # Only while the daemon ran: its shutdown sends FAILSAFE_REQ and no more duties, and when that request is
+    # lost (1 in 10) the board latches LINK_TIMEOUT 3 periods later, before the resend: host silence, the
+    # fail-safe doing its job (the wire is off either way).
     n_stale = load_config()["board"]["max_stale_periods"]
     latched = [e for e in mock.events if e["event"] == "state" and e.get("reason") == "LINK_TIMEOUT"]
+    print(f"board LINK_TIMEOUT latches in periods {[e['period'] for e in latched]}, daemon stopped after {k_stop}")
+    latched = [e for e in latched if e["period"] <= k_stop]
     host_silent = st["loop_summary"]["lateness_max_us"] > (n_stale - 1) * 40_000
     assert not latched or host_silent, (latched, st["loop_summary"])
     warnings: dict[str, int] = {}

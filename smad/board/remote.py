@@ -89,6 +89,7 @@ from smad.protocol.messages import (
     FailsafeRequest,
     Fault,
     FaultReason,
+    Heartbeat,
     Hello,
     HelloRequest,
     Message,
@@ -300,13 +301,19 @@ class RemoteBoard:
         self._board_state: BoardState | None = None
         self._stale_periods = 0
         self._sent_periods: deque[int] = deque(maxlen=8)
+        # start(): from its REARM until the daemon's first set_duties() the reader sends a HEARTBEAT every
+        # period (PROTOCOL.md 2.4): a REARM whose ACK is lost is resent after request_timeout_ms (100 ms), and
+        # a board armed by the first try latched LINK_TIMEOUT after 3 silent periods
+        self._keepalive = False
+        self._keepalive_period = -1    # the last period a keepalive HEARTBEAT named
+        self._samples_per_period = self.sample_hz // self.pwm_hz
         self._board_counter_last: ErrorCounters | None = None
         self._link_error = ""          # the last transport error, until messages arrive again
         self._counters: dict[str, int] = dict.fromkeys((
             "stale_duty", "late_duty", "duty_out_of_window", "duty_refused", "board_crc_errors",
             "board_framing_errors", "board_dropped_samples", "request_resends", "request_failures",
             "unexpected_acks", "queue_full", "board_resets", "tx_errors", "rx_errors", "stream_restarts",
-            "clock_drift_us", "epoch_adjust_us", "resend_requests", "resend_misses",
+            "clock_drift_us", "epoch_adjust_us", "resend_requests", "resend_misses", "startup_heartbeats",
         ), 0)
 
     @property
@@ -473,6 +480,7 @@ class RemoteBoard:
         self._status_seen.wait(0.5)   # the period-0 STATUS carries the failsafe_count REARM must quote
         with self._lock:
             count = self._fs_count
+            self._keepalive, self._keepalive_period = True, -1   # the board ignores HEARTBEAT until armed (2.4)
         res = None
         if self._state is LinkState.ARMING:
             res = self._request_result(MsgType.REARM, lambda: Rearm(wire16(count)))
@@ -513,6 +521,7 @@ class RemoteBoard:
                 return   # not armed, or latched: the board NAKs duties then; nothing to keep alive
             ticks = [pwm.ticks_on(float(x) if x == x else 0.0) for pwm, x in zip(self._pwms, d, strict=True)]
             self._sent_periods.append(wire16(period_index))
+            self._keepalive = False   # the control loop's duties are the heartbeat from here on
         if self.version == 1:
             msg: ControlMessage = SetDuty(wire16(period_index), ticks[0])
         else:
@@ -769,6 +778,7 @@ class RemoteBoard:
         parts: list[np.ndarray] = []
         latency = self.link.latency_ns
         rec = self.recovery
+        newest_seq = -1   # v1: of the batches delivered (v2: the recovery's newest frame)
         for msg in msgs:
             if isinstance(msg, SampleFrame):
                 if rec is None:
@@ -797,6 +807,7 @@ class RemoteBoard:
                 arr = self._on_batch(msg)
                 if arr is not None:
                     parts.append(arr)
+                    newest_seq = int(msg.samples["seq"][-1])
             else:
                 if parts:   # keep samples and control messages in arrival order
                     self._put(parts)
@@ -811,6 +822,24 @@ class RemoteBoard:
                 self._on_control(msg)
         if parts:
             self._put(parts)
+        if self._keepalive:
+            if rec is not None:
+                newest_seq = rec.newest_seq
+            if newest_seq >= 0:
+                self._send_keepalive(newest_seq // self._samples_per_period)
+
+    def _send_keepalive(self, period: int) -> None:
+        """start(): one HEARTBEAT per period, naming the newest sample's period (never ahead of the board),
+        as often as set_duties() sends its duties, until the control loop's first set_duties()."""
+        with self._lock:
+            if (not self._keepalive or period <= self._keepalive_period
+                    or self._state not in (LinkState.ARMING, LinkState.ARMED, LinkState.CONFIRMING)):
+                return
+            self._keepalive_period = period
+            self._counters["startup_heartbeats"] += 1
+        msg = Heartbeat(wire16(period))
+        for _ in range(self._duty_copies):
+            self._send(msg)
 
     def _follow_drift(self) -> None:
         """Move epoch_ns toward the last window's offset, at most _SLEW_NS a window: a board crystal tens of

@@ -368,6 +368,13 @@ class Recovery:
         return self.block * sum(1 for slot, st in self._slots.items() if st.have.all())
 
     @property
+    def newest_seq(self) -> int:
+        """The last seq of the newest frame of this stream that arrived (-1: none yet)."""
+        if self._next is None or not self._got_any:
+            return -1
+        return (self._hi + 1) * self.block - 1
+
+    @property
     def waiting_for(self) -> int:
         """The seq the in-order delivery waits for (-1: none)."""
         return -1 if self._next is None else self._next * self.block

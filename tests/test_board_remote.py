@@ -348,3 +348,18 @@ def test_a_rearm_whose_ack_was_lost_is_armed_not_refused(transport: str) -> None
         assert not latched, latched
         assert mock.state is BoardState.ARMED
         assert board.status().counters["startup_heartbeats"] >= 4
+
+
+def test_start_up_heartbeats_end_when_no_duty_follows() -> None:
+    """start()'s heartbeats bridge to the control loop's first duty, never longer than 1 s: a daemon whose loop
+    never sends a duty is a silent host, and the board's fail-safe latches as it always did."""
+    with board_pair() as (mock, board, events):
+        board.open()
+        board.start()
+        t_start = time.monotonic()
+        assert _wait(lambda: mock.state is BoardState.FAILSAFE, 3.0)
+        latched_after_s = time.monotonic() - t_start
+        assert mock.fault_reason is FaultReason.LINK_TIMEOUT
+        assert 0.9 < latched_after_s < 2.0, latched_after_s    # 1 s of heartbeats, then 3 silent periods
+        assert board.status().counters["startup_heartbeats"] >= 20
+        assert [e for e in events if e["event"] == "state" and e["to"] == "FAILSAFE"]

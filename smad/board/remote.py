@@ -116,6 +116,7 @@ _DRIFT_WINDOW_NS = 1_000_000_000
 _START_TIMEOUT_S = 2.0         # start(): the new stream's first batch must arrive within this
 _SLEW_NS = 200_000             # epoch tracking: at most this much per 1 s window (a 200 ppm clock error)
 _RESEND_BUDGET = 8             # RESEND_REQ messages per reader pass at most (a long outage asks in a few)
+_KEEPALIVE_AFTER_START_NS = 1_000_000_000   # start()'s heartbeats stop this long after it returns, duties or not
 
 _log = logging.getLogger("smad.board")
 
@@ -306,6 +307,7 @@ class RemoteBoard:
         # a board armed by the first try latched LINK_TIMEOUT after 3 silent periods
         self._keepalive = False
         self._keepalive_period = -1    # the last period a keepalive HEARTBEAT named
+        self._keepalive_end_ns = 0     # 0: start() still running; then its return + _KEEPALIVE_AFTER_START_NS
         self._samples_per_period = self.sample_hz // self.pwm_hz
         self._board_counter_last: ErrorCounters | None = None
         self._link_error = ""          # the last transport error, until messages arrive again
@@ -480,7 +482,8 @@ class RemoteBoard:
         self._status_seen.wait(0.5)   # the period-0 STATUS carries the failsafe_count REARM must quote
         with self._lock:
             count = self._fs_count
-            self._keepalive, self._keepalive_period = True, -1   # the board ignores HEARTBEAT until armed (2.4)
+            # the board ignores HEARTBEAT until armed (2.4)
+            self._keepalive, self._keepalive_period, self._keepalive_end_ns = True, -1, 0
         res = None
         if self._state is LinkState.ARMING:
             res = self._request_result(MsgType.REARM, lambda: Rearm(wire16(count)))
@@ -506,6 +509,8 @@ class RemoteBoard:
                 raise BoardError(f"{desc}: fail-safe requested while starting")
             # else latched while arming (the board's fault, a failsafe()): started, and status() says why
             self._windows_seen = self.clock.windows
+            # a daemon whose control loop never sends a duty is a silent host: the board's fail-safe must see it
+            self._keepalive_end_ns = time.monotonic_ns() + _KEEPALIVE_AFTER_START_NS
 
     def read(self, timeout_s: float) -> np.ndarray:
         """(C, n) samples in seq order (every row the same seq); (C, 0) after timeout_s without data."""
@@ -830,8 +835,11 @@ class RemoteBoard:
 
     def _send_keepalive(self, period: int) -> None:
         """start(): one HEARTBEAT per period, naming the newest sample's period (never ahead of the board),
-        as often as set_duties() sends its duties, until the control loop's first set_duties()."""
+        as often as set_duties() sends its duties, until the control loop's first set_duties() (or 1 s after
+        start() returned without one: the board's fail-safe on host silence then acts as before)."""
         with self._lock:
+            if self._keepalive_end_ns and time.monotonic_ns() > self._keepalive_end_ns:
+                self._keepalive = False
             if (not self._keepalive or period <= self._keepalive_period
                     or self._state not in (LinkState.ARMING, LinkState.ARMED, LinkState.CONFIRMING)):
                 return

@@ -36,7 +36,7 @@ from smad.config import as_config
 from smad.control.base import Command, Controller, State, Transition
 from smad.logging import get_logger
 from smad.loop.results import BAD_VALUE, WRONG_STATE
-from smad.loop.supervisor import Fault, LoopHealth, Supervisor
+from smad.loop.supervisor import HEALTHY, Fault, LoopHealth, Supervisor
 from smad.processing.processor import DataProcessor
 from smad.processing.record import PeriodRecord
 
@@ -51,7 +51,6 @@ RELEASE = "release"
 MAX_HOLD_S = 600.0
 _PROBED = frozenset({"wire_break", "wire_short", "supply_out_of_range", "adc_saturation"})
 
-HEALTHY = LoopHealth(0, 0, False, "", 0.0)
 FAULTS_KEPT = 64    # faults_seen keeps the latest ones only: a daemon runs for weeks
 LINK_WINDOW_S = 60.0   # the counters' rate window, and the shortest time between two link warnings
 
@@ -127,7 +126,7 @@ class PipelineEvent:
     data: dict[str, Any]
 
 
-@dataclass
+@dataclass(slots=True)   # one per channel per period: slots make it and its reads cheaper
 class PeriodOutcome:
     record: PeriodRecord
     duty: float                       # for the next period
@@ -330,7 +329,10 @@ class ControlPipeline:
         self, record: PeriodRecord, commands: Sequence[str | HoldCommand] = (), health: LoopHealth = HEALTHY
     ) -> PeriodOutcome:
         """The pipeline after the data processor: for callers that process windows in batches."""
-        out = self._step(record, commands, health)
+        if commands or self.fault is not None or self._probe_running or self.hold is not None:
+            out = self._step(record, commands, health)
+        else:
+            out = self._plain(record, health)
         self._duty_sent = out.duty
         if record.samples_total:
             self._samples_seen = True
@@ -340,9 +342,33 @@ class ControlPipeline:
                 out.measurement = UNMEASURED if record.unmeasured else DEGRADED
             self.link.add(out.measurement, lost, health.lost_samples)
             self._warn_link(record.t_s)
-        else:
-            self.link.whole()
+        else:   # LinkCounters.whole(), written out: this runs every period of every trial
+            link = self.link
+            link.periods += 1
+            if link._recent and link._recent[0][0] <= link.periods - link.window_periods:
+                link._expire()
         return out
+
+    def _plain(self, record: PeriodRecord, health: LoopHealth) -> PeriodOutcome:
+        """_step for a period with no command, no fault latched, no probe and no hold: the same
+        operations without the branches that cannot apply (most periods of every trial)."""
+        self._events = events = []
+        out = self.controller.step(record, ())
+        supervisor = self.supervisor
+        fault = supervisor.check(record, out.state, out.observables, health)
+        if fault is None and out.state is _FAULT:
+            reason = self.controller.fault_reason or "controller fault"
+            fault = Fault("controller", str(reason))
+        if fault is not None:
+            self._latch(fault, record.t_s)
+            return PeriodOutcome(record, 0.0, _FAULT, out.observables, out.transitions, fault, [],
+                                 events=events)
+        duty = out.duty
+        if record.samples_lost and record.unmeasured:
+            duty = min(duty, self._duty_sent)
+        duty = supervisor.govern(duty, record)
+        return PeriodOutcome(record, duty, out.state, out.observables, out.transitions, None, [],
+                             supervisor.governor_active, events)
 
     def _warn_link(self, t_s: float) -> None:
         """At most one warning a minute of board time while samples are being lost."""

@@ -69,6 +69,9 @@ class LoopHealth:
     since_last_sample_ms: float
 
 
+HEALTHY = LoopHealth(0, 0, False, "", 0.0)   # a period the runtime has nothing to report about
+
+
 class Supervisor:
     def __init__(self, cfg: Mapping[str, Any]) -> None:
         cfg = as_config(cfg)
@@ -99,11 +102,17 @@ class Supervisor:
         self._window: deque[tuple[float, float, float]] = deque(maxlen=n_window)
         self.period_s = period_s
         n_energy = max(1, round(sup.energy_window_s / period_s))
-        self._energy: deque[float] = deque(maxlen=n_energy)
+        # the window's energies as a ring (a list and the index of its oldest entry): a deque's
+        # maxlen bookkeeping costs more than the governor's arithmetic, every period of every trial
+        self._n_energy = n_energy
+        self._energy_ring: list[float] = []
+        self._energy_oldest = 0
         self._energy_sum_j = 0.0
         self.p_sustained_w = sup.sustained_power_max_w
         self.governor_active = False
         self._last_rv = (math.nan, math.nan)
+        # check()'s fast path: a healthy period can only fault on its signals, T~ and the window
+        self._missed_ok = self.max_missed > 0 and self.comm_timeout_ms >= 0.0
 
     @property
     def last_measured(self) -> tuple[float, float]:
@@ -121,6 +130,20 @@ class Supervisor:
         self, record: PeriodRecord, state: State, observables: Mapping[str, float], health: LoopHealth
     ) -> Fault | None:
         """The first fault present in this period, or None."""
+        if health is HEALTHY and not record.samples_lost and self._missed_ok:
+            # the checks below, for a healthy period that lost nothing: none of the runtime's can fire
+            if self.unmeasured_in_row:
+                self.unmeasured_in_row = self._unmeasured_lost = 0
+            if record.samples_total == 0:
+                return None
+            fault = self.signal_fault(record)
+            if fault is not None:
+                return fault
+            t_est = observables.get("t_est_c", math.nan)
+            if t_est > self.t_max:
+                return Fault("overtemperature", f"estimated wire temperature {t_est:.0f} C > {self.t_max:.0f} C",
+                             {"t_est_c": t_est})
+            return self._unintended(record, state, observables)
         if health.board_failsafe:
             return Fault("board_failsafe", f"board fail-safe: {health.board_failsafe_reason}")
         if health.since_last_sample_ms > self.comm_timeout_ms:
@@ -263,18 +286,23 @@ class Supervisor:
         self.governor_active = False
         if duty <= 0.0 or not (r > 0.0 and v > 0.0) or self.p_sustained_w <= 0.0:
             return max(duty, 0.0)
-        budget_j = self.p_sustained_w * self.period_s * self._energy.maxlen
         # the next period joins the window as its oldest period leaves it
-        full = len(self._energy) == self._energy.maxlen
-        used_j = self._energy_sum_j - (self._energy[0] if full else 0.0)
-        allowed = max(0.0, budget_j - used_j) / (v * v / r * self.period_s)
+        ring = self._energy_ring
+        full = len(ring) == self._n_energy
+        used_j = self._energy_sum_j - (ring[self._energy_oldest] if full else 0.0)
+        allowed = max(0.0, self.p_sustained_w * self.period_s * self._n_energy - used_j) / (v * v / r * self.period_s)
         if allowed < duty:
             self.governor_active = True
             return allowed
         return duty
 
     def _push_energy(self, energy_j: float) -> None:
-        if len(self._energy) == self._energy.maxlen:
-            self._energy_sum_j -= self._energy[0]
-        self._energy.append(energy_j)
+        ring = self._energy_ring
+        if len(ring) == self._n_energy:
+            oldest = self._energy_oldest
+            self._energy_sum_j -= ring[oldest]
+            ring[oldest] = energy_j
+            self._energy_oldest = oldest + 1 if oldest + 1 < self._n_energy else 0
+        else:
+            ring.append(energy_j)
         self._energy_sum_j += energy_j

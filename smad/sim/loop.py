@@ -22,6 +22,7 @@ fail-safe after board.max_stale_periods periods, and the host trips and re-arms 
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -107,6 +108,8 @@ class _Trial:
         self.n_periods = n_periods
         self.pending = sorted(((t, _command(c)) for t, c in trial.commands), key=lambda x: x[0])
         self.ci = 0
+        self.next_command_t_s = self.pending[0][0] if self.pending else math.inf   # when due() has work
+        self.loss: Any = None   # the link's lost frames (smad.sim.link_loss), single-channel batches
         self.last_sample_t_s = 0.0
         self.rows: list[tuple[float, ...]] = []
         self.states: list[str] = []
@@ -124,6 +127,7 @@ class _Trial:
         while self.ci < len(self.pending) and self.pending[self.ci][0] <= t_control:
             out.append(self.pending[self.ci][1])
             self.ci += 1
+        self.next_command_t_s = self.pending[self.ci][0] if self.ci < len(self.pending) else math.inf
         return out
 
     def result(self, period_s: float, history: _BatchHistory, row: int) -> SimResult:
@@ -144,29 +148,31 @@ class _Trial:
 
 
 class _BatchHistory:
-    """What the board reports for every row of a batch, kept as one array a period: per-row tuples
-    of these cost the per-row Python twice (building them, and turning them into columns)."""
+    """What the board reports for every row of a batch, written into one (periods, rows, 7) array:
+    per-row tuples of these cost the per-row Python twice (building them, and turning them into
+    columns), and a stack of per-period arrays a copy more."""
 
-    def __init__(self, n_samples: int) -> None:
+    def __init__(self, n_samples: int, n_periods: int, rows: int) -> None:
         self.n_samples = n_samples
-        self.t_s: list[float] = []
-        self.rows: list[np.ndarray] = []
-        self._table: np.ndarray | None = None
+        self.t_s = np.empty(n_periods, dtype=np.float64)
+        self._table = np.empty((n_periods, rows, len(_BATCH_COLUMNS)), dtype=np.float64)
+        self._k = 0
 
     def add(self, t_s: float, truth: Any) -> None:
         wire = truth.wire
-        self.t_s.append(t_s)
+        k = self._k
+        self.t_s[k] = t_s
+        row = self._table[k].T      # (7, rows): each column one contiguous-enough write
         # ticks / n in numpy is the same correctly rounded division as on Python ints
-        self.rows.append(np.column_stack((truth.ticks_on / self.n_samples, wire.temp_c, wire.xi_m,
-                                          wire.stress_mpa, wire.strain_pct, truth.tamb_c, wire.power_w)))
+        np.divide(truth.ticks_on, self.n_samples, out=row[0])
+        row[1], row[2], row[3], row[4], row[5], row[6] = (wire.temp_c, wire.xi_m, wire.stress_mpa, wire.strain_pct,
+                                                          truth.tamb_c, wire.power_w)
+        self._k = k + 1
 
     def columns(self, row: int, n_periods: int) -> dict[str, np.ndarray]:
-        if self._table is None:
-            self._table = np.stack(self.rows) if self.rows else np.empty((0, 0, len(_BATCH_COLUMNS)))
-            self.rows = []
         own = self._table[:n_periods, row, :].T.copy() if n_periods else np.empty((len(_BATCH_COLUMNS), 0))
         out = dict(zip(_BATCH_COLUMNS, own, strict=True))
-        out["t_s"] = np.array(self.t_s[:n_periods], dtype=np.float64)
+        out["t_s"] = self.t_s[:n_periods].copy()
         return out
 
 
@@ -220,10 +226,13 @@ def simulate_many(
     t_control_offset = cutoff * boards.dt_s
     n_samples = boards.samples_per_period
     state = [_Trial(cfg, t, n, keep_samples) for t, n in zip(trials, n_periods, strict=True)]
-    losses = [sample_loss_process(t.scenario.faults, cfg) for t in trials]   # the link's lost frames
+    for s, t in zip(state, trials, strict=True):
+        s.loss = sample_loss_process(t.scenario.faults, cfg)   # the link's lost frames
     empty = np.empty(0, dtype=SAMPLE_DTYPE)
     none_latched = [False] * len(trials)
-    history = _BatchHistory(n_samples)
+    history = _BatchHistory(n_samples, total, len(trials))
+    make_record = processor.record
+    records_kept = keep_samples
     for k in range(total):
         t0 = boards.t_s
         start = fw.start_period(k, t0)
@@ -239,10 +248,11 @@ def simulate_many(
         rows = processor.reduce(blocks[:, :cutoff])
         history.add(t0, truth)
         t_control = t0 + t_control_offset
+        t_next = t0 + period_s
         for i, s in enumerate(state):
             if k >= s.n_periods:
                 continue  # a shorter trial in the batch is done: its row idles at duty 0
-            if s.samples is not None:
+            if records_kept:
                 s.samples.append(blocks[i])
             health = HEALTHY
             board_failsafe = latched[i] and s.host.board_failsafe(True)
@@ -250,37 +260,34 @@ def simulate_many(
                 record = processor.process(empty, k, t0)
                 health = LoopHealth(0, 0, board_failsafe, s.board_reason if board_failsafe else "",
                                     (t_control - s.last_sample_t_s) * 1e3)
-            elif losses[i] is not None and (taken := losses[i].take(blocks[i], k, t0, t_control_offset)):
+            elif s.loss is not None and (taken := s.loss.take(blocks[i], k, t0, t_control_offset)):
                 window, lost, since_ms = taken
                 record = s.pipeline.measure(window, k, t0)
-                s.last_sample_t_s = t0 + period_s
+                s.last_sample_t_s = t_next
                 health = LoopHealth(lost, 0, board_failsafe, s.board_reason if board_failsafe else "", since_ms)
             else:
-                record = processor.record(rows, i, k, t0, cutoff)
-                s.last_sample_t_s = t0 + period_s  # the rest of the period arrives after the step
+                record = make_record(rows, i, k, t0, cutoff)
+                s.last_sample_t_s = t_next  # the rest of the period arrives after the step
                 if board_failsafe:
                     health = LoopHealth(0, 0, True, s.board_reason, 0.0)
             pipeline = s.pipeline
             was_faulted = pipeline.fault is not None
-            pending = s.pending
-            due = s.due(t_control) if s.ci < len(pending) and pending[s.ci][0] <= t_control else ()
+            due = s.due(t_control) if s.next_command_t_s <= t_control else ()
             out = pipeline.step(record, due, health)
             # the host's messages to the board, as the daemon's control loop sends them (none while
             # nothing is or was latched and the host has not tripped the board: HostFailsafe.after)
-            if out.new_fault is None and not was_faulted and pipeline.fault is None and not s.host.tripped:
-                action = None
-            else:
+            if out.new_fault is not None or was_faulted or pipeline.fault is not None or s.host.tripped:
                 action = s.host.after(out, pipeline.fault is not None, was_faulted)
-            if action is not None:
-                if action[0] == TRIP:
-                    latch = fw.failsafe_request(i)
-                    if latch is not None:
-                        s.board_reason = f"host request: {action[1]}"
-                        s.board_latches.append((t0, latch.reason.name))
-                else:
-                    fw.rearm(i, int(fw.failsafe_count[i]))
-            next_duty[i] = out.duty
-            s.rows.append((out.duty, record.resistance_ohm, record.supply_v, record.tamb_c,
+                if action is not None:
+                    if action[0] == TRIP:
+                        latch = fw.failsafe_request(i)
+                        if latch is not None:
+                            s.board_reason = f"host request: {action[1]}"
+                            s.board_latches.append((t0, latch.reason.name))
+                    else:
+                        fw.rearm(i, int(fw.failsafe_count[i]))
+            next_duty[i] = duty_out = out.duty
+            s.rows.append((duty_out, record.resistance_ohm, record.supply_v, record.tamb_c,
                            record.displacement_mm, record.samples_used))
             s.states.append(out.state._value_)   # Enum.value is a Python-level property: ~1 us a call
             s.obs_rows.append(out.observables)
@@ -290,8 +297,10 @@ def simulate_many(
                 s.results.extend(out.results)
             if out.new_fault is not None:
                 s.faults.append((record.t_s, out.new_fault))
-            s.governor[k] = out.governor_active
-            s.board_failsafe[k] = latched[i]
+            if out.governor_active:
+                s.governor[k] = True
+            if latched[i]:
+                s.board_failsafe[k] = True
         fw.set_duties(k + 1, next_duty)   # a finished trial's host keeps its board idle at 0
         if progress is not None:
             progress(k + 1, total)
@@ -349,7 +358,7 @@ def _simulate_boards(
                            cfg.channel_names) for b in range(n_boards)]
     board_reason = [""] * n_boards
     last_sample_t_s = [0.0] * n_boards
-    history = _BatchHistory(n_samples)
+    history = _BatchHistory(n_samples, total, len(trials))
     empty = np.empty(0, dtype=SAMPLE_DTYPE)
     for k in range(total):
         t0 = boards.t_s

@@ -7,6 +7,9 @@ Executors
   dask:local[:N]  a throw-away LocalCluster of N single-threaded worker processes (default jobs)
 Every trial is a pure function of (config, spec) and carries its own seed, so the executor and the
 number of workers never change a result; results come back in spec order whatever the finish order.
+With a multi-channel config a trial also depends on the board it shares (its chamber and channel):
+boards are packed once for the whole campaign (campaign_chunks), never per chunk, so that holds there
+too (a chunk that fails and is rerun trial by trial runs each on a board of its own).
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from tqdm import tqdm
 
 from smad.config import config_hash
 from smad.experiments.conditions import TrialSpec, stress_label
-from smad.experiments.trial import jsonable, run_trial, run_trial_chunk, spec_fields
+from smad.experiments.trial import jsonable, pack_boards, run_trial, run_trial_chunk, spec_fields
 
 TrialFn = Callable[[Mapping[str, Any], TrialSpec], dict[str, Any]]
 # trials per lockstep batch: numpy's per-call cost is shared by the rows, up to ~16-32 rows
@@ -60,15 +63,26 @@ def guarded_chunk(trial_fn: TrialFn, cfg: Mapping[str, Any], specs: Sequence[Tri
     return [guarded_trial(trial_fn, cfg, spec) for spec in specs]
 
 
+def campaign_chunks(
+    specs: Sequence[TrialSpec], jobs: int, size: int = CHUNK_TRIALS, channels: int = 1
+) -> list[list[int]]:
+    """The chunks a campaign runs, as indices into `specs`: up to `size` trials each, at least one chunk
+    per worker while there are trials to go round. With a C-channel config the boards are packed once
+    for the whole campaign (trial.pack_boards) and a chunk is a run of whole boards, so which trials
+    share a board (their chamber, their channel) does not depend on --jobs or on the chunk size."""
+    if channels <= 1:
+        n = max(1, min(size, math.ceil(len(specs) / max(jobs, 1))))
+        return [list(range(i, min(i + n, len(specs)))) for i in range(0, len(specs), n)]
+    boards = pack_boards(specs, channels)
+    per = max(1, min(size // channels, math.ceil(len(boards) / max(jobs, 1))))
+    return [[i for board in boards[j:j + per] for i in board] for j in range(0, len(boards), per)]
+
+
 def _chunks(
     specs: Sequence[TrialSpec], jobs: int, size: int = CHUNK_TRIALS, channels: int = 1
 ) -> list[list[TrialSpec]]:
-    """Chunks of up to `size`, at least one per worker while there are trials to go round. With a
-    C-channel config a chunk is a whole number of boards (C trials each) where it can be."""
-    n = max(1, min(size, math.ceil(len(specs) / max(jobs, 1))))
-    if channels > 1:
-        n = max(channels, n // channels * channels)
-    return [list(specs[i:i + n]) for i in range(0, len(specs), n)]
+    """campaign_chunks as lists of specs."""
+    return [[specs[i] for i in chunk] for chunk in campaign_chunks(specs, jobs, size, channels)]
 
 
 def _channels(cfg: Mapping[str, Any]) -> int:
@@ -77,16 +91,25 @@ def _channels(cfg: Mapping[str, Any]) -> int:
     return as_config(cfg).channel_count
 
 
+def _in_spec_order(n: int, chunks: Sequence[Sequence[int]], results: Sequence[Sequence[dict[str, Any]]]) -> list:
+    out: list[Any] = [None] * n
+    for chunk, rows in zip(chunks, results, strict=True):
+        for i, row in zip(chunk, rows, strict=True):
+            out[i] = row
+    return out
+
+
 def _progress(total: int, enabled: bool, desc: str) -> tqdm:
     return tqdm(total=total, file=sys.stderr, disable=not enabled, desc=desc, unit="trial", dynamic_ncols=True)
 
 
 def _run_serial(cfg: Mapping[str, Any], specs: Sequence[TrialSpec], trial_fn: TrialFn, bar: tqdm) -> list:
-    out = []
-    for chunk in _chunks(specs, 1, channels=_channels(cfg)):
-        out.extend(guarded_chunk(trial_fn, cfg, chunk))
+    chunks = campaign_chunks(specs, 1, channels=_channels(cfg))
+    results = []
+    for chunk in chunks:
+        results.append(guarded_chunk(trial_fn, cfg, [specs[i] for i in chunk]))
         bar.update(len(chunk))
-    return out
+    return _in_spec_order(len(specs), chunks, results)
 
 
 def _run_pool(
@@ -94,14 +117,15 @@ def _run_pool(
 ) -> list:
     # spawn, not fork: the parent may hold threads (tqdm monitor, dask) and fork would copy locks.
     ctx = multiprocessing.get_context("spawn")
-    chunks = _chunks(specs, jobs, channels=_channels(cfg))
+    chunks = campaign_chunks(specs, jobs, channels=_channels(cfg))
     results: list[Any] = [None] * len(chunks)
     with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
-        futures = {pool.submit(guarded_chunk, trial_fn, cfg, chunk): i for i, chunk in enumerate(chunks)}
+        futures = {pool.submit(guarded_chunk, trial_fn, cfg, [specs[i] for i in chunk]): j
+                   for j, chunk in enumerate(chunks)}
         for fut in cf.as_completed(futures):
             results[futures[fut]] = fut.result()
             bar.update(len(chunks[futures[fut]]))
-    return [row for rows in results for row in rows]
+    return _in_spec_order(len(specs), chunks, results)
 
 
 def _run_dask(
@@ -119,9 +143,10 @@ def _run_dask(
     try:
         cfg_future = client.scatter(dict(cfg), broadcast=True)
         # pure=False: two identical specs are still two trials, never a cached result
-        chunks = _chunks(specs, jobs, channels=_channels(cfg))
+        chunks = campaign_chunks(specs, jobs, channels=_channels(cfg))
         futures = [
-            client.submit(guarded_chunk, trial_fn, cfg_future, chunk, pure=False) for chunk in chunks
+            client.submit(guarded_chunk, trial_fn, cfg_future, [specs[i] for i in chunk], pure=False)
+            for chunk in chunks
         ]
         index = {fut.key: i for i, fut in enumerate(futures)}
         results: list[Any] = [None] * len(chunks)
@@ -129,7 +154,7 @@ def _run_dask(
             i = index[fut.key]
             results[i] = fut.result()
             bar.update(len(chunks[i]))
-        return [row for rows in results for row in rows]
+        return _in_spec_order(len(specs), chunks, results)
     finally:
         client.close()
         if cluster is not None:
@@ -390,6 +415,7 @@ def write_outputs(
 
 
 __all__ = [
+    "campaign_chunks",
     "group_rows",
     "guarded_trial",
     "improvement_factors",

@@ -330,24 +330,34 @@ def simulate_trial(cfg: Mapping[str, Any], spec: TrialSpec) -> TrialRun:
 
 # ---------------------------------------------------------------- several channels on one board (issue 14)
 
-def _simulate_channel_trials(cfg: Any, specs: Sequence[TrialSpec]) -> list[TrialRun]:
-    """simulate_trials for a C-channel config: specs packed C to a board by (condition, setpoint), and
-    every board of one plant run as one lockstep batch (boards of different chambers share a batch as
-    single-channel trials do: a board's results depend on its own channels only)."""
-    channels = cfg.channel_count
-    plants: dict[tuple[tuple[str, float], ...], dict[tuple[str, float], list[int]]] = {}
+def pack_boards(specs: Sequence[TrialSpec], channels: int) -> list[list[int]]:
+    """Which trials share a board on a C-channel config: indices into `specs`, C consecutive trials of
+    one plant (condition R's draws) and one (condition, chamber setpoint), in order of first appearance;
+    only a kind's last board may have fewer than C (its other channels idle). A campaign packs its
+    whole spec list once (smad.experiments.campaign.campaign_chunks), so a trial's board, and with it
+    its chamber and channel, is the same whatever the chunking and --jobs."""
+    kinds: dict[tuple[tuple[tuple[str, float], ...], str, float], list[int]] = {}
     for i, spec in enumerate(specs):
-        plants.setdefault(spec.plant_overrides, {}).setdefault((spec.condition, spec.tamb_c), []).append(i)
+        kinds.setdefault((spec.plant_overrides, spec.condition, spec.tamb_c), []).append(i)
+    by_plant: dict[tuple[tuple[str, float], ...], list[list[int]]] = {}
+    for (plant, _, _), idx in kinds.items():
+        by_plant.setdefault(plant, []).extend(idx[j:j + channels] for j in range(0, len(idx), channels))
+    return [board for boards in by_plant.values() for board in boards]
+
+
+def _simulate_channel_trials(cfg: Any, specs: Sequence[TrialSpec]) -> list[TrialRun]:
+    """simulate_trials for a C-channel config: specs packed C to a board (pack_boards), and every board of
+    one plant run as one lockstep batch (boards of different chambers share a batch as single-channel
+    trials do: a board's results depend on its own channels only)."""
+    channels = cfg.channel_count
+    plants: dict[tuple[tuple[str, float], ...], list[list[int]]] = {}
+    for board in pack_boards(specs, channels):
+        plants.setdefault(specs[board[0]].plant_overrides, []).append(board)
     runs: list[TrialRun | None] = [None] * len(specs)
-    for kinds in plants.values():
-        boards: list[list[tuple[TrialSpec, Any] | None]] = []
-        order: list[int] = []
-        for idx in kinds.values():
-            for j in range(0, len(idx), channels):
-                members = idx[j:j + channels]
-                boards.append([(specs[i], specs[i].seed) for i in members] + [None] * (channels - len(members)))
-                order += members
-        done = simulate_board_trials(trial_config(cfg, specs[order[0]]), boards)
+    for boards in plants.values():
+        members = [[(specs[i], specs[i].seed) for i in board] + [None] * (channels - len(board)) for board in boards]
+        order = [i for board in boards for i in board]
+        done = simulate_board_trials(trial_config(cfg, specs[order[0]]), members)
         for i, run in zip(order, done, strict=True):
             runs[i] = run
     return [r for r in runs if r is not None]

@@ -33,8 +33,10 @@ from smad.experiments.conditions import TrialSpec, stress_label
 from smad.experiments.trial import jsonable, pack_boards, run_trial, run_trial_chunk, spec_fields
 
 TrialFn = Callable[[Mapping[str, Any], TrialSpec], dict[str, Any]]
-# trials per lockstep batch: numpy's per-call cost is shared by the rows, up to ~16-32 rows
-CHUNK_TRIALS = 16
+# trials per lockstep batch: numpy's per-call cost is shared by the rows (a 16-trial batch of 90 s
+# priming trials ran at 1041x real time per CPU second, 24 at 1114x, 32 at 1113x); more rows per chunk
+# make fewer chunks and a longer tail on the pool
+CHUNK_TRIALS = 24
 
 
 def guarded_trial(trial_fn: TrialFn, cfg: Mapping[str, Any], spec: TrialSpec) -> dict[str, Any]:
@@ -71,8 +73,14 @@ def campaign_chunks(
     for the whole campaign (trial.pack_boards) and a chunk is a run of whole boards, so which trials
     share a board (their chamber, their channel) does not depend on --jobs or on the chunk size."""
     if channels <= 1:
+        # a batch runs until its longest trial ends (a finished row still costs its plant step), and the
+        # protocol's length is the controller's: chunk each controller's trials apart
+        by_controller: dict[str, list[int]] = {}
+        for i, spec in enumerate(specs):
+            by_controller.setdefault(spec.controller, []).append(i)
+        order = [i for idx in by_controller.values() for i in idx]
         n = max(1, min(size, math.ceil(len(specs) / max(jobs, 1))))
-        return [list(range(i, min(i + n, len(specs)))) for i in range(0, len(specs), n)]
+        return [order[i:i + n] for i in range(0, len(order), n)]
     boards = pack_boards(specs, channels)
     per = max(1, min(size // channels, math.ceil(len(boards) / max(jobs, 1))))
     return [[i for board in boards[j:j + per] for i in board] for j in range(0, len(boards), per)]
@@ -122,10 +130,26 @@ def _run_pool(
     with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
         futures = {pool.submit(guarded_chunk, trial_fn, cfg, [specs[i] for i in chunk]): j
                    for j, chunk in enumerate(chunks)}
+        _while_workers_run(cfg, specs)
         for fut in cf.as_completed(futures):
             results[futures[fut]] = fut.result()
             bar.update(len(chunks[futures[fut]]))
     return _in_spec_order(len(specs), chunks, results)
+
+
+def _while_workers_run(cfg: Mapping[str, Any], specs: Sequence[TrialSpec]) -> None:
+    """What the idle parent can do for the steps after the trials instead of doing it after them: load
+    the plotting library, and for condition C run the plant's zero-shift experiment (Fig. 7.30, memoised
+    in smad.experiments.trial; loading the simulation's compiled kernels is most of its cost)."""
+    try:
+        import matplotlib.pyplot  # noqa: F401  (the campaign's figures)
+
+        if any(spec.condition == "C" for spec in specs):
+            from smad.experiments.trial import plant_zero_shift_pct
+
+            plant_zero_shift_pct(cfg)
+    except Exception:   # a head start only: the steps after the trials do it again and report failures
+        pass
 
 
 def _run_dask(

@@ -6,6 +6,7 @@ executor, which is what lets a campaign fan out over processes or a Dask cluster
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -460,6 +461,9 @@ def plant_zero_shift_pct(cfg: Mapping[str, Any]) -> float:
     return _PLANT_ZERO_SHIFT[key]
 
 
+_ZERO_SHIFT: dict[tuple[Any, ...], dict[str, Any]] = {}
+
+
 def zero_shift_experiment(
     cfg: Mapping[str, Any], seed: int = 0, low_mpa: float | None = None, high_mpa: float | None = None,
     tamb_c: float | None = None, hold_s: float = 6.0, cycles: int = 3,
@@ -467,7 +471,20 @@ def zero_shift_experiment(
     """Fig. 7.30: actuate fully with the no-priming controller, then swap the load between the low
     and high stress every hold_s; the zero-strain shift is the mean plateau difference over 28.3 cm.
 
-    It measures what the 0.417 % adjustment of 7.5.2.3 stands for, on the simulated wire."""
+    It measures what the 0.417 % adjustment of 7.5.2.3 stands for, on the simulated wire. Memoised
+    per process (config hash and arguments): a campaign's condition C and its report both need it."""
+    from smad.config import config_hash
+
+    key = (config_hash(cfg), seed, low_mpa, high_mpa, tamb_c, hold_s, cycles)
+    if key not in _ZERO_SHIFT:
+        _ZERO_SHIFT[key] = _zero_shift_experiment(cfg, seed, low_mpa, high_mpa, tamb_c, hold_s, cycles)
+    return copy.deepcopy(_ZERO_SHIFT[key])
+
+
+def _zero_shift_experiment(
+    cfg: Mapping[str, Any], seed: int, low_mpa: float | None, high_mpa: float | None,
+    tamb_c: float | None, hold_s: float, cycles: int,
+) -> dict[str, Any]:
     from smad.control.base import Command
     from smad.control.registry import make_controller
     from smad.emulation.scenario import Scenario

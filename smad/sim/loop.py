@@ -373,7 +373,7 @@ def _simulate_boards(
         reduced = ([kinds[0][0].reduce(blocks[:, :cutoff])] if len(kinds) == 1 else
                    [proc.reduce(blocks[rows, :cutoff]) for proc, rows in kinds])
         history.add(t0, truth)
-        next_duty = np.zeros((n_boards, channels))
+        next_duty = [0.0] * (n_boards * channels)   # board by board, channel by channel
         for b, group in enumerate(groups):
             board_failsafe = group.host.board_failsafe(latched[b])
             records = []
@@ -390,7 +390,9 @@ def _simulate_boards(
                 if board_failsafe:
                     health = LoopHealth(0, 0, True, board_reason[b], 0.0)
             mine = state[b * channels:(b + 1) * channels]
-            commands = [s.due(t0 + t_control_offset) if k < s.n_periods else [] for s in mine]
+            t_control = t0 + t_control_offset
+            commands = [s.due(t_control) if k < s.n_periods and s.next_command_t_s <= t_control else []
+                        for s in mine]
             if coordinators is not None and coordinators[b] is not None:
                 coordinators[b](group, k, t0 + t_control_offset, commands)
             out = group.step(records, commands, health)
@@ -408,12 +410,12 @@ def _simulate_boards(
                     continue  # this channel's trial is done: the host keeps it at 0
                 i = b * channels + c
                 record = records[c]
-                next_duty[b, c] = o.duty
+                next_duty[i] = o.duty
                 if s.samples is not None:
                     s.samples.append(blocks[i])
                 s.rows.append((o.duty, record.resistance_ohm, record.supply_v, record.tamb_c,
                                record.displacement_mm, record.samples_used))
-                s.states.append(o.state.value)
+                s.states.append(o.state._value_)   # Enum.value is a Python-level property: ~1 us a call
                 s.obs_rows.append(o.observables)
                 if o.transitions:
                     s.transitions.extend(o.transitions)
@@ -421,8 +423,10 @@ def _simulate_boards(
                     s.results.extend(o.results)
                 if o.new_fault is not None:
                     s.faults.append((record.t_s, o.new_fault))
-                s.governor[k] = o.governor_active
-                s.board_failsafe[k] = latched[b]
+                if o.governor_active:
+                    s.governor[k] = True
+                if latched[b]:
+                    s.board_failsafe[k] = True
         fw.set_duties(k + 1, next_duty)
         if progress is not None:
             progress(k + 1, total)

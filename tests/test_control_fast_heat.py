@@ -106,7 +106,9 @@ def test_threshold_is_crossed_for_any_stress_within_the_estimates_uncertainty(st
 def test_worst_case_bound_caps_the_power_so_the_bound_never_passes_the_limit() -> None:
     burst = FastHeatBurst(MODEL, FH, 0.04, 20.0, 320.0, (0.0, 400.0))
     burst.start(100.0)
-    assert burst.t_worst_c == pytest.approx(100.0 + FH.start_uncertainty_c)
+    # the start rests on the stress range, not on T~: the peak temperature at 400 MPa, + the margin
+    assert burst.t_worst_c == pytest.approx(MODEL.peak(400.0)[0] + FH.start_uncertainty_c)
+    assert burst.start_bound_c(200.0) == pytest.approx(200.0 + FH.start_uncertainty_c)   # a T~ hotter counts
     t_est, a = 100.0, math.exp(-0.04 / MODEL.time_constant_s)
     for _ in range(200):
         p = min(burst.power_w, burst.power_cap_w(20.0))
@@ -115,6 +117,20 @@ def test_worst_case_bound_caps_the_power_so_the_bound_never_passes_the_limit() -
         assert burst.t_worst_c <= burst.temp_limit_c + 1e-9
         assert t_est <= burst.t_worst_c         # the model's estimate (the supervisor's reading) stays below
     assert burst.power_cap_w(20.0) < burst.power_w   # at the limit: what holding it there takes
+
+
+def test_a_peak_passed_in_the_burst_raises_the_bound_to_the_peak_plus_the_heat_since() -> None:
+    burst = FastHeatBurst(MODEL, FH, 0.04, 20.0, 320.0, (0.0, 400.0))
+    burst.start(100.0)
+    burst.t_worst_c = 60.0                  # as if it had started from a T~ reading far too low
+    for _ in range(3):
+        burst.advance(20.0, 20.0)
+    burst.at_peak(20.0)
+    assert burst.t_worst_c > MODEL.peak(400.0)[0] + FH.start_uncertainty_c + 10.0   # two periods of 20 W since
+    high = burst.t_worst_c + 50.0
+    burst.t_worst_c = high
+    burst.at_peak(20.0)
+    assert burst.t_worst_c == high          # never lowered
 
 
 # ---------------------------------------------------------------- the state machine (closed loop)
@@ -200,12 +216,9 @@ def test_a_threshold_never_crossed_ends_at_the_bound_without_overheating_on_the_
                                       "controller.t_buffer_c": 5.0})
 
 
-# A finding of the madill-wang default, not a tolerance: with half the model's convection the primed
-# wire runs hot of T~ (play: T~ 12 C low at the burst's start, madill-wang 35 C low, after three
-# re-primes), and the bound starts at T~ + start_uncertainty_c = T~ + 10 C; the true wire reaches
-# 320.6 C against the 300 C the bound promises. Strict: it fails the day the bound starts from a
-# temperature that does not rest on the model's h.
-@pytest.mark.xfail(strict=True, reason="madill-wang default: the start bound trusts a T~ 35 C low")
+# With half the model's convection the primed wire runs hot of T~ (35 C low on the madill-wang default
+# after three re-primes): the bound's start is the model's peak temperature at the top of the stress range
+# (a primed wire is at or below its peak), not T~ + start_uncertainty_c, so this holds whatever h is.
 def test_a_threshold_never_crossed_ends_at_the_bound_without_overheating_even_with_half_the_convection(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
@@ -302,7 +315,10 @@ def test_no_supervisor_trip_over_a_campaign_of_conditions() -> None:
         assert r["t_est_max_c"] < limit - FH.limit_margin_c, where
         assert r["peak_temp_act_c"] < limit - FH.limit_margin_c, where
         assert 0.0 < r["stroke_90_s"] < 0.6, where
-        assert not r["burst_bound_hit"], where
+        # the bound starts a primed wire at f(400 MPa) + 10 C whatever its stress (it may not trust T~):
+        # with the latent heat it ignores, a heavy R wire's burst can end at it; then the hold finishes
+        if not r["setting"].startswith("R/"):
+            assert not r["burst_bound_hit"], where
 
 
 # ---------------------------------------------------------------- the stroke metrics

@@ -159,6 +159,9 @@ class FastHeatBurst:
         self.a_floor = math.exp(-dt_s * self.conductance_floor_w_c / model.heat_capacity_j_c)
         self.temp_limit_c = wire_temp_max_c - float(section["limit_margin_c"])
         lo, hi = stress_range_mpa
+        # the hottest a wire at or below its resistance peak can be, whatever its convection: the model's
+        # peak temperature f(σ) at the top of the stress range the controller is declared for
+        self.peak_bound_c = model.peak(hi)[0]
         # the design must hold over the whole stress range: a threshold that can be crossed, and a hold
         # and the stopping point of the bound below the limit
         self.checks = tuple(threshold_check(model, lo + i * (hi - lo) / 8, self.complete_fraction) for i in range(9))
@@ -184,14 +187,32 @@ class FastHeatBurst:
         self.t_worst_c = math.nan
         self.energy_j = 0.0
         self.periods = 0
+        self.recent_power_w: list[float] = []
 
     def hold_temp_c(self, stress_mpa: float) -> float:
         return done_temp_c(self.model, stress_mpa, self.complete_fraction) + self.hold_margin_c
 
-    def start(self, t_est_c: float) -> None:
+    def start_bound_c(self, t_est_c: float, primed: bool = True) -> float:
+        """T_w at the command. A primed wire is held at or below its resistance peak (priming re-finds the
+        peak when it goes past), so no hotter than f(σ_max): that rests on R and the stress range, not on
+        h; T̃ counts only if it reads hotter. A wire not primed starts from T̃, and `at_peak` raises T_w
+        to the same peak bound once the burst passes its peak."""
+        return (max(t_est_c, self.peak_bound_c) if primed else t_est_c) + self.start_uncertainty_c
+
+    def start(self, t_est_c: float, primed: bool = True) -> None:
         self.reset()
         self.active = True
-        self.t_worst_c = t_est_c + self.start_uncertainty_c
+        self.t_worst_c = self.start_bound_c(t_est_c, primed)
+
+    def at_peak(self, tamb_c: float, periods_since_peak: int = 2) -> None:
+        """The burst has just detected the wire's resistance peak, `periods_since_peak` periods after the
+        record that held it: the wire was at f(σ) ≤ f(σ_max) then, and has had those periods' power since.
+        T_w is raised to that if it read lower (a burst begun from a T̃ that may read low)."""
+        a = self.a_floor
+        t = self.peak_bound_c + self.start_uncertainty_c
+        for p_w in self.recent_power_w[-periods_since_peak:]:
+            t = tamb_c + a * (t - tamb_c) + (1.0 - a) * p_w / self.conductance_floor_w_c
+        self.t_worst_c = max(self.t_worst_c, t)
 
     def threshold_ratio(self, stress_mpa: float) -> float:
         """R_thr / R_peak at σ̂ = stress_mpa: the model's ratio at σ̂ − stress_uncertainty_mpa.
@@ -223,6 +244,7 @@ class FastHeatBurst:
         self.t_worst_c = tamb_c + a * (self.t_worst_c - tamb_c) + (1.0 - a) * power_w / self.conductance_floor_w_c
         self.energy_j += power_w * self.dt_s
         self.periods += 1
+        self.recent_power_w = [*self.recent_power_w[-3:], power_w]
 
     def power_cap_w(self, tamb_c: float) -> float:
         """The most power the next period may take so that T_w ends it at or below the limit."""
@@ -288,7 +310,7 @@ class FastHeatController(PrimingV2Controller):
             super()._command(command, k, transitions)
         # P_d was learned on the martensite branch near the peak; it says nothing at 200 °C
         self.inner.disturbance_w = 0.0
-        self.burst.start(self.inner.temp_c)
+        self.burst.start(self.inner.temp_c, primed=anchored)
         self.act_phase = ACT_BURST
         self.burst_detector.arm()
         if anchored:
@@ -345,6 +367,7 @@ class FastHeatController(PrimingV2Controller):
         self.t_peak_c = t_peak0
         self.stress_est_mpa = inv.stress_from_t_peak(t_peak0)
         self.burst.arm(self.c_scaling, self.stress_est_mpa)
+        self.burst.at_peak(self.tamb_c)
         transitions.append(self._transition_at(
             k, self.last_t_s + self.dt_s, self.state, "burst: resistance peak passed, threshold armed",
             {"t_peak0_c": t_peak0, "r_peak_ohm": r_peak, "c_scaling": self.c_scaling,

@@ -205,7 +205,7 @@ controller:
     stress_uncertainty_mpa: 50.0   # the threshold holds for a stress this far off the estimate (the peak's
                                    #   T~ is a few C off: ~6 MPa per C)
     convection_floor: 0.5      # the worst-case temperature bound assumes h no lower than this x the model's
-    start_uncertainty_c: 10.0  # ... and the wire up to this much hotter than T~ at the command
+    start_uncertainty_c: 10.0  # ... and a primed wire up to this much past its peak at the top of the stress range
     limit_margin_c: 20.0       # the over-current stops once that bound would pass wire_temp_max_c - this
   allston:                     # allston: pre-cool to the reverse onset, re-apply power when R shows it
     reverse_detect_fraction: 0.005 # reverse onset: R rises this share of R_M - R_A above its running minimum

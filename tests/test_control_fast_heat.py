@@ -109,6 +109,14 @@ def test_worst_case_bound_caps_the_power_so_the_bound_never_passes_the_limit() -
     # the start rests on the stress range, not on T~: the peak temperature at 400 MPa, + the margin
     assert burst.t_worst_c == pytest.approx(MODEL.peak(400.0)[0] + FH.start_uncertainty_c)
     assert burst.start_bound_c(200.0) == pytest.approx(200.0 + FH.start_uncertainty_c)   # a T~ hotter counts
+    # the worst-case model run since the last peak is a bound too: the lower of the two is taken, never below T~
+    burst.start(100.0, since_peak_c=120.0)
+    assert burst.t_worst_c == pytest.approx(120.0)
+    burst.start(100.0, since_peak_c=60.0)
+    assert burst.t_worst_c == pytest.approx(100.0)
+    burst.start(100.0, primed=False, since_peak_c=60.0)            # not primed: T~ + the margin, as before
+    assert burst.t_worst_c == pytest.approx(100.0 + FH.start_uncertainty_c)
+    burst.start(100.0)
     t_est, a = 100.0, math.exp(-0.04 / MODEL.time_constant_s)
     for _ in range(200):
         p = min(burst.power_w, burst.power_cap_w(20.0))
@@ -117,20 +125,6 @@ def test_worst_case_bound_caps_the_power_so_the_bound_never_passes_the_limit() -
         assert burst.t_worst_c <= burst.temp_limit_c + 1e-9
         assert t_est <= burst.t_worst_c         # the model's estimate (the supervisor's reading) stays below
     assert burst.power_cap_w(20.0) < burst.power_w   # at the limit: what holding it there takes
-
-
-def test_a_peak_passed_in_the_burst_raises_the_bound_to_the_peak_plus_the_heat_since() -> None:
-    burst = FastHeatBurst(MODEL, FH, 0.04, 20.0, 320.0, (0.0, 400.0))
-    burst.start(100.0)
-    burst.t_worst_c = 60.0                  # as if it had started from a T~ reading far too low
-    for _ in range(3):
-        burst.advance(20.0, 20.0)
-    burst.at_peak(20.0)
-    assert burst.t_worst_c > MODEL.peak(400.0)[0] + FH.start_uncertainty_c + 10.0   # two periods of 20 W since
-    high = burst.t_worst_c + 50.0
-    burst.t_worst_c = high
-    burst.at_peak(20.0)
-    assert burst.t_worst_c == high          # never lowered
 
 
 # ---------------------------------------------------------------- the state machine (closed loop)

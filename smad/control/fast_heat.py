@@ -187,7 +187,6 @@ class FastHeatBurst:
         self.t_worst_c = math.nan
         self.energy_j = 0.0
         self.periods = 0
-        self.recent_power_w: list[float] = []
 
     def hold_temp_c(self, stress_mpa: float) -> float:
         return done_temp_c(self.model, stress_mpa, self.complete_fraction) + self.hold_margin_c
@@ -195,24 +194,29 @@ class FastHeatBurst:
     def start_bound_c(self, t_est_c: float, primed: bool = True) -> float:
         """T_w at the command. A primed wire is held at or below its resistance peak (priming re-finds the
         peak when it goes past), so no hotter than f(σ_max): that rests on R and the stress range, not on
-        h; T̃ counts only if it reads hotter. A wire not primed starts from T̃, and `at_peak` raises T_w
-        to the same peak bound once the burst passes its peak."""
+        h; T̃ counts only if it reads hotter. A wire not primed (a cold start, a two-way wire re-actuated
+        mid-return) starts from T̃: that start still rests on the model's h (docs/fast-heating.md)."""
         return (max(t_est_c, self.peak_bound_c) if primed else t_est_c) + self.start_uncertainty_c
 
-    def start(self, t_est_c: float, primed: bool = True) -> None:
+    def start(self, t_est_c: float, primed: bool = True, since_peak_c: float = math.inf) -> None:
+        """`since_peak_c`: the same worst-case lumped model run from the last resistance peak (at f(σ_max) +
+        the margin) with every period's power since: also an upper bound on the wire, lower than f(σ_max)
+        for a light wire held cool. T_w takes the lower of the two, never below T̃."""
         self.reset()
         self.active = True
-        self.t_worst_c = self.start_bound_c(t_est_c, primed)
+        bound = self.start_bound_c(t_est_c, primed)
+        if primed:
+            bound = max(t_est_c, min(bound, since_peak_c))
+        self.t_worst_c = bound
 
-    def at_peak(self, tamb_c: float, periods_since_peak: int = 2) -> None:
-        """The burst has just detected the wire's resistance peak, `periods_since_peak` periods after the
-        record that held it: the wire was at f(σ) ≤ f(σ_max) then, and has had those periods' power since.
-        T_w is raised to that if it read lower (a burst begun from a T̃ that may read low)."""
+    def peak_start_c(self) -> float:
+        """T_w at a resistance peak just passed: the wire is at f(σ) ≤ f(σ_max)."""
+        return self.peak_bound_c + self.start_uncertainty_c
+
+    def propagate_c(self, t_c: float, power_w: float, tamb_c: float) -> float:
+        """One period of the worst-case lumped model (the floor convection, no latent heat)."""
         a = self.a_floor
-        t = self.peak_bound_c + self.start_uncertainty_c
-        for p_w in self.recent_power_w[-periods_since_peak:]:
-            t = tamb_c + a * (t - tamb_c) + (1.0 - a) * p_w / self.conductance_floor_w_c
-        self.t_worst_c = max(self.t_worst_c, t)
+        return tamb_c + a * (t_c - tamb_c) + (1.0 - a) * power_w / self.conductance_floor_w_c
 
     def threshold_ratio(self, stress_mpa: float) -> float:
         """R_thr / R_peak at σ̂ = stress_mpa: the model's ratio at σ̂ − stress_uncertainty_mpa.
@@ -244,7 +248,6 @@ class FastHeatBurst:
         self.t_worst_c = tamb_c + a * (self.t_worst_c - tamb_c) + (1.0 - a) * power_w / self.conductance_floor_w_c
         self.energy_j += power_w * self.dt_s
         self.periods += 1
-        self.recent_power_w = [*self.recent_power_w[-3:], power_w]
 
     def power_cap_w(self, tamb_c: float) -> float:
         """The most power the next period may take so that T_w ends it at or below the limit."""
@@ -283,7 +286,9 @@ class FastHeatController(PrimingV2Controller):
 
     def _reset_outer(self) -> None:
         super()._reset_outer()
+        self._since_peak_c = math.inf     # the worst-case model run from the last resistance peak (see start)
         self.act_phase = ACT_BURST
+        self._burst_primed = False
         self.t_hold_c = math.nan
         # at ~15 °C between records a vertex ahead of the last sample is an extrapolation (8 °C off
         # measured at 277 MPa, 45 MPa of σ̂): only a vertex the samples bracket counts here
@@ -310,7 +315,8 @@ class FastHeatController(PrimingV2Controller):
             super()._command(command, k, transitions)
         # P_d was learned on the martensite branch near the peak; it says nothing at 200 °C
         self.inner.disturbance_w = 0.0
-        self.burst.start(self.inner.temp_c, primed=anchored)
+        self.burst.start(self.inner.temp_c, primed=anchored, since_peak_c=self._since_peak_c)
+        self._burst_primed = anchored
         self.act_phase = ACT_BURST
         self.burst_detector.arm()
         if anchored:
@@ -318,16 +324,23 @@ class FastHeatController(PrimingV2Controller):
         self.t_hold_c = math.nan
 
     # ------------------------------------------------------------------ ACTUATE
+    def _enter_maintain(self, k: int, transitions: list[Transition]) -> None:
+        super()._enter_maintain(k, transitions)
+        self._since_peak_c = self.burst.peak_start_c()
+
     def _measure(self, record: PeriodRecord) -> None:
         lost = 0 if self.last_period_index is None else max(0, record.period_index - self.last_period_index - 1)
         planned_w = self.power_cmd_w
         super()._measure(record)
+        r, v, duty = record.resistance_ohm, record.supply_v, record.duty_applied
+        measured = duty * v * v / r if (r > 0.0 and v > 0.0 and math.isfinite(duty)) else 0.0
+        if math.isfinite(self._since_peak_c):
+            for _ in range(lost + 1):
+                self._since_peak_c = self.burst.propagate_c(self._since_peak_c, max(measured, planned_w), self.tamb_c)
         if self.state is not State.ACTUATE or self.act_phase != ACT_BURST or not self.burst.active:
             return
         for _ in range(lost):
             self.burst.advance(planned_w, self.tamb_c)
-        r, v, duty = record.resistance_ohm, record.supply_v, record.duty_applied
-        measured = duty * v * v / r if (r > 0.0 and v > 0.0 and math.isfinite(duty)) else 0.0
         # the larger of what was measured and what was planned: V_s²/R (V_s across the sense
         # resistor too) already overstates the wire's share
         self.burst.advance(max(measured, planned_w), self.tamb_c)
@@ -355,6 +368,14 @@ class FastHeatController(PrimingV2Controller):
             self._end_burst(k, transitions, "R_sma turned up past the branch minimum before R_thr: M->A complete")
             return
         if burst.power_cap_w(self.tamb_c) < burst.power_w:
+            if self._burst_primed and 0.0 < self.r_ohm <= burst.r_low_ohm:
+                # a primed wire (anchored on a real peak) whose R is still falling through its transformation:
+                # R says where it is. The bound starts it at f(σ_max) whatever its stress, so it binds early on
+                # a light wire with latent heat, which also leaves the open-loop T̃ reading high, and the hold
+                # would take that T̃ for done (traced, tuning seed 101, R: ξ 0.12 left, a 6.6 mm stroke of
+                # 8.5). Not for a burst anchored on the way up: a hot wire mid-return shows a false peak there
+                # (0.5 s toggles: the flank's inverse read it 80 °C cool and its hold heated it to 355 °C).
+                self._reanchor_on_branch()
             self._end_burst(k, transitions, "worst-case temperature bound reached before the threshold")
             return
         self.t_ref_c = math.nan    # the duty is open loop (t_worst_c is the bound it obeys)
@@ -367,7 +388,6 @@ class FastHeatController(PrimingV2Controller):
         self.t_peak_c = t_peak0
         self.stress_est_mpa = inv.stress_from_t_peak(t_peak0)
         self.burst.arm(self.c_scaling, self.stress_est_mpa)
-        self.burst.at_peak(self.tamb_c)
         transitions.append(self._transition_at(
             k, self.last_t_s + self.dt_s, self.state, "burst: resistance peak passed, threshold armed",
             {"t_peak0_c": t_peak0, "r_peak_ohm": r_peak, "c_scaling": self.c_scaling,

@@ -28,6 +28,7 @@ from typing import Any
 
 from smad.control.allston import AllstonController
 from smad.control.base import Command, State, Transition
+from smad.control.common import PeakDetector
 from smad.control.fast_heat import ACT_BURST
 from smad.control.priming_v2 import COOL
 
@@ -56,6 +57,10 @@ class TwoWayController(AllstonController):
         self._returning_since_k: int | None = None
         self._primed_stress_mpa = math.nan
         self._ramp_ref_c = math.nan
+        self._search_r_min_ohm = math.inf
+        self._search_rise_ohm = 0.0
+        self._search_from_c = math.nan
+        self._search_rose = True
 
     def _command(self, command: Command, k: int, transitions: list[Transition]) -> None:
         if command is Command.RELEASE and self.state is State.ACTUATE:
@@ -91,13 +96,45 @@ class TwoWayController(AllstonController):
         cooling and moving the joint while it counts as primed. Bounded by three cooling time constants
         of the model, after which waiting gains nothing (an ambient too warm to get there)."""
         since = getattr(self, "_returning_since_k", None)
+        self._search_rose = True
         if since is not None:
             s = self._primed_stress_mpa if math.isfinite(self._primed_stress_mpa) else self.stress_lo_mpa
             waited_s = (k - since) * self.dt_s
             if self.inner.temp_c > self.return_done_c(s) and waited_s < RETURN_WAIT_TAU * self.model.time_constant_s:
                 return
             self._returning_since_k = None
+            self._arm_rise_check(s)
         super()._start_search(k, transitions)
+        self._search_from_c = self.inner.temp_c
+
+    def _arm_rise_check(self, stress_mpa: float) -> None:
+        """A released wire's search counts a peak only once R has climbed from its running minimum by what
+        the martensite gains over T_buffer (c_scaling · ∂R_M/∂T · T_buffer, ≈ 50 mΩ): a wire primed T_buffer
+        below its peak has climbed at least that. Until then a fall of R is the wire still cooling through
+        the end of its return, which the open-loop T̃ cannot see under R (the latent heat the return releases,
+        h off: T̃ 30 °C low, traced on tuning seed 101), and the detector, restarted each period, cannot call
+        it a peak."""
+        m, t = self.model, self.inner.temp_c
+        slope = float(m.martensite_resistance_ohm(t + 1.0, stress_mpa) - m.martensite_resistance_ohm(t, stress_mpa))
+        scale = self.c_scaling if self.c_scaling > 0.0 else 1.0
+        self._search_rise_ohm = scale * slope * self.t_buffer_c
+        self._search_r_min_ohm = math.inf
+        self._search_rose = False
+
+    def _search(self, k: int, transitions: list[Transition]) -> None:
+        if not self._search_rose:
+            r = self.r_ohm
+            if r > 0.0:
+                self._search_r_min_ohm = min(self._search_r_min_ohm, r)
+                if r - self._search_r_min_ohm >= self._search_rise_ohm:
+                    self._search_rose = True
+            # the ramp has heated the wire well past where a quiet peak could hide: the peak is ahead or
+            # already being passed, and the ordinary detector takes over (never a search without one)
+            if self.inner.temp_c - self._search_from_c > 2.0 * self.t_buffer_c:
+                self._search_rose = True
+            if not self._search_rose:
+                self.detector = PeakDetector(self.peak_window_c[0], self.predictive, self.lookahead)
+        super()._search(k, transitions)
 
     def _burst_step(self, k: int, transitions: list[Transition]) -> None:
         super()._burst_step(k, transitions)

@@ -57,6 +57,8 @@ class TwoWayController(AllstonController):
         self._returning_since_k: int | None = None
         self._primed_stress_mpa = math.nan
         self._ramp_ref_c = math.nan
+        self._prime_c_scaling = math.nan     # c_scaling and σ̂ of the last real prime (trg.R in PREHEAT or SEARCH)
+        self._prime_stress_mpa = math.nan
         self._search_r_min_ohm = math.inf
         self._search_rise_ohm = 0.0
         self._search_from_c = math.nan
@@ -77,9 +79,27 @@ class TwoWayController(AllstonController):
             # the stress it is primed at: the pair comes back to the same state after each pair of toggles, so
             # this is the stress its return ends at (σ̂ itself follows the burst and is stale by then)
             self._primed_stress_mpa = self.stress_est_mpa
+        mid_return = command is Command.ACTUATE and self.state is State.MAINTAIN
         super()._command(command, k, transitions)
         if command is Command.ACTUATE:
             self._ramp_ref_c = self.inner.temp_c
+            known = math.isfinite(self._prime_c_scaling) and math.isfinite(self._prime_stress_mpa)
+            if mid_return and known and not self.burst.armed:
+                # re-actuated mid-return (COOL, SEARCH): the threshold of its last real prime, not a peak found
+                # on the way up. A hot wire partly back to martensite shows a false peak there (R falling as
+                # its martensite re-transforms: c_scaling 0.9, σ̂ clamped at 400 MPa, traced at 0.5-1 s
+                # toggles), whose threshold is never crossed, so the burst runs on to the bound. The pair comes
+                # back to the same state every two toggles, so the last prime's c_scaling and σ̂ still hold.
+                # Tuning seeds 101-102: the worst delay under C 0.20 -> 0.13 s, full strokes at 1 s toggles
+                # 100 -> 106 of 122, R at 2 s 60 -> 58 of 62.
+                self.c_scaling = self._prime_c_scaling
+                self.stress_est_mpa = self._prime_stress_mpa
+                self.burst.arm(self.c_scaling, self.stress_est_mpa)
+
+    def _enter_maintain(self, k: int, transitions: list[Transition]) -> None:
+        super()._enter_maintain(k, transitions)
+        self._prime_c_scaling = self.c_scaling
+        self._prime_stress_mpa = self.stress_est_mpa
 
     def return_done_c(self, stress_mpa: float) -> float:
         """T below which the model's cooling (A->M) branch has turned complete_fraction of the wire back:

@@ -18,7 +18,9 @@ BURST  open-loop power `fast_heat.power_w` (far above what holding the wire need
        controllers' detector) for c_scaling and σ̂; until then no threshold is armed.
        The burst can never overheat the wire: a worst-case temperature T_w runs beside T̃ with the
        same measured power but the lowest convection it allows (convection_floor · hA), no latent
-       heat, and starts start_uncertainty_c above T̃. Each period's power is capped so that T_w
+       heat, and starts, for a primed wire, at the lower of its peak temperature at the top of the stress
+       range and the same model run from its last peak (both + start_uncertainty_c; never below T̃):
+       no start that rests on h. Each period's power is capped so that T_w
        stays below wire_temp_max_c − limit_margin_c; the first period the cap binds ends the burst.
        T̃ (the supervisor's reading) is bounded by T_w, so the supervisor's limit cannot trip.
 HOLD   at the threshold T̃ is re-anchored on the heating branch's R→T inverse (the measured R at

@@ -18,7 +18,9 @@ BURST  open-loop power `fast_heat.power_w` (far above what holding the wire need
        controllers' detector) for c_scaling and σ̂; until then no threshold is armed.
        The burst can never overheat the wire: a worst-case temperature T_w runs beside T̃ with the
        same measured power but the lowest convection it allows (convection_floor · hA), no latent
-       heat, and starts start_uncertainty_c above T̃. Each period's power is capped so that T_w
+       heat, and starts, for a primed wire, at the lower of its peak temperature at the top of the stress
+       range and the same model run from its last peak (both + start_uncertainty_c; never below T̃):
+       no start that rests on h. Each period's power is capped so that T_w
        stays below wire_temp_max_c − limit_margin_c; the first period the cap binds ends the burst.
        T̃ (the supervisor's reading) is bounded by T_w, so the supervisor's limit cannot trip.
 HOLD   at the threshold T̃ is re-anchored on the heating branch's R→T inverse (the measured R at
@@ -159,6 +161,9 @@ class FastHeatBurst:
         self.a_floor = math.exp(-dt_s * self.conductance_floor_w_c / model.heat_capacity_j_c)
         self.temp_limit_c = wire_temp_max_c - float(section["limit_margin_c"])
         lo, hi = stress_range_mpa
+        # the hottest a wire at or below its resistance peak can be, whatever its convection: the model's
+        # peak temperature f(σ) at the top of the stress range the controller is declared for
+        self.peak_bound_c = model.peak(hi)[0]
         # the design must hold over the whole stress range: a threshold that can be crossed, and a hold
         # and the stopping point of the bound below the limit
         self.checks = tuple(threshold_check(model, lo + i * (hi - lo) / 8, self.complete_fraction) for i in range(9))
@@ -188,10 +193,32 @@ class FastHeatBurst:
     def hold_temp_c(self, stress_mpa: float) -> float:
         return done_temp_c(self.model, stress_mpa, self.complete_fraction) + self.hold_margin_c
 
-    def start(self, t_est_c: float) -> None:
+    def start_bound_c(self, t_est_c: float, primed: bool = True) -> float:
+        """T_w at the command. A primed wire is held at or below its resistance peak (priming re-finds the
+        peak when it goes past), so no hotter than f(σ_max): that rests on R and the stress range, not on
+        h; T̃ counts only if it reads hotter. A wire not primed (a cold start, a two-way wire re-actuated
+        mid-return) starts from T̃: that start still rests on the model's h (docs/fast-heating.md)."""
+        return (max(t_est_c, self.peak_bound_c) if primed else t_est_c) + self.start_uncertainty_c
+
+    def start(self, t_est_c: float, primed: bool = True, since_peak_c: float = math.inf) -> None:
+        """`since_peak_c`: the same worst-case lumped model run from the last resistance peak (at f(σ_max) +
+        the margin) with every period's power since: also an upper bound on the wire, lower than f(σ_max)
+        for a light wire held cool. T_w takes the lower of the two, never below T̃."""
         self.reset()
         self.active = True
-        self.t_worst_c = t_est_c + self.start_uncertainty_c
+        bound = self.start_bound_c(t_est_c, primed)
+        if primed:
+            bound = max(t_est_c, min(bound, since_peak_c))
+        self.t_worst_c = bound
+
+    def peak_start_c(self) -> float:
+        """T_w at a resistance peak just passed: the wire is at f(σ) ≤ f(σ_max)."""
+        return self.peak_bound_c + self.start_uncertainty_c
+
+    def propagate_c(self, t_c: float, power_w: float, tamb_c: float) -> float:
+        """One period of the worst-case lumped model (the floor convection, no latent heat)."""
+        a = self.a_floor
+        return tamb_c + a * (t_c - tamb_c) + (1.0 - a) * power_w / self.conductance_floor_w_c
 
     def threshold_ratio(self, stress_mpa: float) -> float:
         """R_thr / R_peak at σ̂ = stress_mpa: the model's ratio at σ̂ − stress_uncertainty_mpa.
@@ -261,7 +288,9 @@ class FastHeatController(PrimingV2Controller):
 
     def _reset_outer(self) -> None:
         super()._reset_outer()
+        self._since_peak_c = math.inf     # the worst-case model run from the last resistance peak (see start)
         self.act_phase = ACT_BURST
+        self._burst_primed = False
         self.t_hold_c = math.nan
         # at ~15 °C between records a vertex ahead of the last sample is an extrapolation (8 °C off
         # measured at 277 MPa, 45 MPa of σ̂): only a vertex the samples bracket counts here
@@ -288,7 +317,8 @@ class FastHeatController(PrimingV2Controller):
             super()._command(command, k, transitions)
         # P_d was learned on the martensite branch near the peak; it says nothing at 200 °C
         self.inner.disturbance_w = 0.0
-        self.burst.start(self.inner.temp_c)
+        self.burst.start(self.inner.temp_c, primed=anchored, since_peak_c=self._since_peak_c)
+        self._burst_primed = anchored
         self.act_phase = ACT_BURST
         self.burst_detector.arm()
         if anchored:
@@ -296,16 +326,23 @@ class FastHeatController(PrimingV2Controller):
         self.t_hold_c = math.nan
 
     # ------------------------------------------------------------------ ACTUATE
+    def _enter_maintain(self, k: int, transitions: list[Transition]) -> None:
+        super()._enter_maintain(k, transitions)
+        self._since_peak_c = self.burst.peak_start_c()
+
     def _measure(self, record: PeriodRecord) -> None:
         lost = 0 if self.last_period_index is None else max(0, record.period_index - self.last_period_index - 1)
         planned_w = self.power_cmd_w
         super()._measure(record)
+        r, v, duty = record.resistance_ohm, record.supply_v, record.duty_applied
+        measured = duty * v * v / r if (r > 0.0 and v > 0.0 and math.isfinite(duty)) else 0.0
+        if math.isfinite(self._since_peak_c):
+            for _ in range(lost + 1):
+                self._since_peak_c = self.burst.propagate_c(self._since_peak_c, max(measured, planned_w), self.tamb_c)
         if self.state is not State.ACTUATE or self.act_phase != ACT_BURST or not self.burst.active:
             return
         for _ in range(lost):
             self.burst.advance(planned_w, self.tamb_c)
-        r, v, duty = record.resistance_ohm, record.supply_v, record.duty_applied
-        measured = duty * v * v / r if (r > 0.0 and v > 0.0 and math.isfinite(duty)) else 0.0
         # the larger of what was measured and what was planned: V_s²/R (V_s across the sense
         # resistor too) already overstates the wire's share
         self.burst.advance(max(measured, planned_w), self.tamb_c)
@@ -333,6 +370,14 @@ class FastHeatController(PrimingV2Controller):
             self._end_burst(k, transitions, "R_sma turned up past the branch minimum before R_thr: M->A complete")
             return
         if burst.power_cap_w(self.tamb_c) < burst.power_w:
+            if self._burst_primed and 0.0 < self.r_ohm <= burst.r_low_ohm:
+                # a primed wire (anchored on a real peak) whose R is still falling through its transformation:
+                # R says where it is. The bound starts it at f(σ_max) whatever its stress, so it binds early on
+                # a light wire with latent heat, which also leaves the open-loop T̃ reading high, and the hold
+                # would take that T̃ for done (traced, tuning seed 101, R: ξ 0.12 left, a 6.6 mm stroke of
+                # 8.5). Not for a burst anchored on the way up: a hot wire mid-return shows a false peak there
+                # (0.5 s toggles: the flank's inverse read it 80 °C cool and its hold heated it to 355 °C).
+                self._reanchor_on_branch()
             self._end_burst(k, transitions, "worst-case temperature bound reached before the threshold")
             return
         self.t_ref_c = math.nan    # the duty is open loop (t_worst_c is the bound it obeys)

@@ -21,7 +21,7 @@ import numpy as np
 from numba import njit
 
 from smad.identify.choices import BRANCH_MODELS
-from smad.plant.hysteresis import DEPTH, _major, _move
+from smad.plant.hysteresis import DEPTH, _move, branch_ends, branch_value
 
 _PLAY, _MADILL_WANG = 0, 1
 
@@ -66,17 +66,8 @@ def _mean_xi(u_peak: np.ndarray, u_trough: np.ndarray, read_from: int, kind: int
                 # the plant's branch_xi, with the branch's end values kept while the stack stands still
                 if d != d_branch:
                     d_branch = d
-                    us, xs, ug, xg = stack_u[0, d - 1], stack_xi[0, d - 1], stack_u[0, d - 2], stack_xi[0, d - 2]
-                    heating = ug > us
-                    fs = _major(us, heating, a, c, off)
-                    fg = _major(ug, heating, a, c, off)
-                den = fs - fg
-                if abs(den) < 1e-300:
-                    x = xs
-                else:
-                    x = xg + (xs - xg) * (_major(u, heating, a, c, off) - fg) / den
-                    lo, hi = (xg, xs) if xg < xs else (xs, xg)
-                    x = min(max(x, lo), hi)
+                    heating, fs, fg, xs, xg = branch_ends(stack_u, stack_xi, 0, d, a, c, off)
+                x = branch_value(u, heating, fs, fg, xs, xg, a, c, off)
             if j >= read_from:
                 total += x
         out[i] = total / (n - read_from)

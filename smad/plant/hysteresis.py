@@ -51,20 +51,48 @@ def _major(u: float, heating: bool, a: float, c: float, cool_offset: float) -> f
     return 0.5 - 0.5 * math.tanh(0.5 * a * x)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def branch_ends(stack_u: np.ndarray, stack_xi: np.ndarray, row: int, d: int, a: float, c: float,
+                cool_offset: float) -> tuple[bool, float, float, float, float]:
+    """(heating, f(u_s), f(u_g), xi_s, xi_g) of the branch row is on at stack depth d, for
+    branch_value. They change only when the depth does (see `_move`), so a caller that steps
+    many times keeps them and saves two tanh per step."""
+    us, xs, ug, xg = stack_u[row, d - 1], stack_xi[row, d - 1], stack_u[row, d - 2], stack_xi[row, d - 2]
+    heating = ug > us
+    return heating, _major(us, heating, a, c, cool_offset), _major(ug, heating, a, c, cool_offset), xs, xg
+
+
+@njit(cache=True, nogil=True, inline="always")
+def branch_value(u: float, heating: bool, fs: float, fg: float, xs: float, xg: float, a: float, c: float,
+                 cool_offset: float) -> float:
+    """xi at u on the branch from (u_s, xs) to its target (u_g, xg), given branch_ends."""
+    den = fs - fg
+    if abs(den) < 1e-300:
+        return xs
+    x = xg + (xs - xg) * (_major(u, heating, a, c, cool_offset) - fg) / den
+    lo, hi = (xg, xs) if xg < xs else (xs, xg)
+    return min(max(x, lo), hi)
+
+
 @njit(cache=True, nogil=True)
 def branch_xi(u: float, us: float, xs: float, ug: float, xg: float, a: float, c: float,
               cool_offset: float) -> float:
     """xi on the branch that starts at (us, xs) and ends at its target (ug, xg)."""
     heating = ug > us
-    f = _major(u, heating, a, c, cool_offset)
-    fs = _major(us, heating, a, c, cool_offset)
-    fg = _major(ug, heating, a, c, cool_offset)
-    den = fs - fg
-    if abs(den) < 1e-300:
-        return xs
-    x = xg + (xs - xg) * (f - fg) / den
-    lo, hi = (xg, xs) if xg < xs else (xs, xg)
-    return min(max(x, lo), hi)
+    return branch_value(u, heating, _major(us, heating, a, c, cool_offset), _major(ug, heating, a, c, cool_offset),
+                        xs, xg, a, c, cool_offset)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def quiet(u: float, d: int, us: float, ug: float, ue: float) -> bool:
+    """Whether a move to u from the extreme ue, on the branch from us toward ug at depth d, is
+    neither a reversal nor a wipe-out: then `_move` only sets the extreme to u. A caller tests this
+    first, with scalars, and calls `_move` only when it is false: numba increfs and decrefs every
+    array a call is handed (atomic operations), which cost more than a quiet move itself."""
+    heating = ug > us
+    if (heating and u < ue) or (not heating and u > ue):
+        return False
+    return d <= 2 or not ((heating and u >= ug) or (ug < us and u <= ug))
 
 
 @njit(cache=True, nogil=True)
@@ -149,31 +177,35 @@ def advance_lumped(
         for j in range(m + 1):
             t_on = math.exp(-k * j) * span + t_inf
             u = t_on - bs
-            d = _move(i, u, stack_u, stack_xi, depth, extreme_u, a, c, cool_offset)
+            d = depth[i]
+            if quiet(u, d, stack_u[i, d - 1], stack_u[i, d - 2], extreme_u[i]):
+                extreme_u[i] = u
+            else:
+                d = _move(i, u, stack_u, stack_xi, depth, extreme_u, a, c, cool_offset)
             if d != d_branch:
                 d_branch = d
-                us, xs, ug, xg = stack_u[i, d - 1], stack_xi[i, d - 1], stack_u[i, d - 2], stack_xi[i, d - 2]
-                heating = ug > us
-                fs = _major(us, heating, a, c, cool_offset)
-                fg = _major(ug, heating, a, c, cool_offset)
-            den = fs - fg
-            if abs(den) < 1e-300:
-                x = xs
-            else:
-                x = xg + (xs - xg) * (_major(u, heating, a, c, cool_offset) - fg) / den
-                lo, hi = (xg, xs) if xg < xs else (xs, xg)
-                x = min(max(x, lo), hi)
+                heating, fs, fg, xs, xg = branch_ends(stack_u, stack_xi, i, d, a, c, cool_offset)
+            x = branch_value(u, heating, fs, fg, xs, xg, a, c, cool_offset)
             if j < n:
                 r[i, j] = ((t_on * d1 + (d0 + d_s * s)) * x + t_on * a1) + (a0 + a_s * s)
         for j in range(m, n):
             r[i, j] = r[i, m - 1] if m > 0 else r0
         te = tamb[i] + (t_on - tamb[i]) * math.exp(-k * (n - m))
-        xe = step(i, te - bs, stack_u, stack_xi, depth, extreme_u, a, c, cool_offset)
-        if latent_j > 0.0:
-            # the period's transformation absorbs (M->A) or releases (A->M) L m dxi, taken from
-            # the sensible heat; the wire then moves to the corrected temperature
-            te = te - latent_j * (xi0[i] - xe) / heat_capacity_j_c
-            xe = step(i, te - bs, stack_u, stack_xi, depth, extreme_u, a, c, cool_offset)
+        xe = x
+        for settle in range(2 if latent_j > 0.0 else 1):
+            if settle:
+                # the period's transformation absorbs (M->A) or releases (A->M) L m dxi, taken from
+                # the sensible heat; the wire then moves to the corrected temperature
+                te = te - latent_j * (xi0[i] - xe) / heat_capacity_j_c
+            # `step` to te, its quiet case without the arrays' reference counts
+            u = te - bs
+            d = depth[i]
+            if quiet(u, d, stack_u[i, d - 1], stack_u[i, d - 2], extreme_u[i]):
+                extreme_u[i] = u
+            else:
+                d = _move(i, u, stack_u, stack_xi, depth, extreme_u, a, c, cool_offset)
+            xe = branch_xi(u, stack_u[i, d - 1], stack_xi[i, d - 1], stack_u[i, d - 2], stack_xi[i, d - 2], a, c,
+                           cool_offset)
         t_end[i] = te
         xi_end[i] = xe
         st = xe * (strain0 + strain1 * s)

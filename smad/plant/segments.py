@@ -18,8 +18,8 @@ import math
 import numpy as np
 from numba import njit
 
-from smad.plant.hysteresis import _major, step
 from smad.plant.hysteresis import _move as _loop_move
+from smad.plant.hysteresis import branch_ends, branch_value, branch_xi, quiet
 
 PLAY, MADILL_WANG = 0, 1
 
@@ -100,26 +100,18 @@ def advance_segments(
                 if model == MADILL_WANG:
                     row = i * n_seg + q
                     u = t - bs
-                    d = _loop_move(row, u, stack_u, stack_xi, depth, extreme_u, a, c, cool_offset)
+                    d = depth[row]
+                    if quiet(u, d, stack_u[row, d - 1], stack_u[row, d - 2], extreme_u[row]):
+                        extreme_u[row] = u
+                    else:
+                        d = _loop_move(row, u, stack_u, stack_xi, depth, extreme_u, a, c, cool_offset)
                     if d != d_branch[q]:
                         d_branch[q] = d
-                        us, ug = stack_u[row, d - 1], stack_u[row, d - 2]
-                        x_s[q], x_g[q] = stack_xi[row, d - 1], stack_xi[row, d - 2]
-                        up[q] = ug > us
-                        f_s[q] = _major(us, up[q], a, c, cool_offset)
-                        f_g[q] = _major(ug, up[q], a, c, cool_offset)
-                    xs, xg, fg = x_s[q], x_g[q], f_g[q]
-                    den = f_s[q] - fg
-                    if abs(den) < 1e-300:
-                        x = xs
-                    else:
-                        x = xg + (xs - xg) * (_major(u, up[q], a, c, cool_offset) - fg) / den
-                        lo, hi = (xg, xs) if xg < xs else (xs, xg)
-                        x = min(max(x, lo), hi)
-                    x_now[q] = x
+                        up[q], f_s[q], f_g[q], x_s[q], x_g[q] = branch_ends(stack_u, stack_xi, row, d, a, c,
+                                                                            cool_offset)
+                    x_now[q] = branch_value(u, up[q], f_s[q], f_g[q], x_s[q], x_g[q], a, c, cool_offset)
                 else:
-                    x_now[q] = _move(i * n_seg + q, t, s, bs, x_now[q], model, a, b, b_cool, c, shift,
-                                     cool_offset, stack_u, stack_xi, depth, extreme_u)
+                    x_now[q] = _play(x_now[q], t, s, a, b, b_cool, c, shift)
                 r_tot += inv * (((t * d1 + (d0 + d_s * s)) * x_now[q] + t * a1) + (a0 + a_s * s))
             if j < n:
                 r[i, j] = r_tot
@@ -129,13 +121,23 @@ def advance_segments(
         x_sum = 0.0
         r_tot = 0.0
         for q in range(n_seg):
+            row = i * n_seg + q
             te = t_inf_off[q] + (t_now[q] - t_inf_off[q]) * math.exp(-k_rate[q] * (n - m))
-            xe = _move(i * n_seg + q, te, s, bs, x_now[q], model, a, b, b_cool, c, shift, cool_offset,
-                       stack_u, stack_xi, depth, extreme_u)
-            if latent > 0.0:
-                te = te - latent * (xi[i, q] - xe) / cap
-                xe = _move(i * n_seg + q, te, s, bs, xe, model, a, b, b_cool, c, shift, cool_offset,
-                           stack_u, stack_xi, depth, extreme_u)
+            xe = x_now[q]
+            for settle in range(2 if latent > 0.0 else 1):
+                if settle:   # latent heat, as in advance_lumped
+                    te = te - latent * (xi[i, q] - xe) / cap
+                if model == MADILL_WANG:   # `step` to te, its quiet case without reference counts
+                    u = te - bs
+                    d = depth[row]
+                    if quiet(u, d, stack_u[row, d - 1], stack_u[row, d - 2], extreme_u[row]):
+                        extreme_u[row] = u
+                    else:
+                        d = _loop_move(row, u, stack_u, stack_xi, depth, extreme_u, a, c, cool_offset)
+                    xe = branch_xi(u, stack_u[row, d - 1], stack_xi[row, d - 1], stack_u[row, d - 2],
+                                   stack_xi[row, d - 2], a, c, cool_offset)
+                else:
+                    xe = _play(xe, te, s, a, b, b_cool, c, shift)
             temp[i, q] = te
             xi[i, q] = xe
             t_sum += te
@@ -150,13 +152,9 @@ def advance_segments(
         power_w[i] = p_total * (m / n)
 
 
-@njit(cache=True, nogil=True)
-def _move(row: int, t: float, s: float, bs: float, x: float, model: int, a: float, b: float, b_cool: float,
-          c: float, shift: float, cool_offset: float, stack_u: np.ndarray, stack_xi: np.ndarray,
-          depth: np.ndarray, extreme_u: np.ndarray) -> float:
-    """One segment's xi after moving (monotonically) to T = t."""
-    if model == MADILL_WANG:
-        return step(row, t - bs, stack_u, stack_xi, depth, extreme_u, a, c, cool_offset)
+@njit(cache=True, nogil=True, inline="always")
+def _play(x: float, t: float, s: float, a: float, b: float, b_cool: float, c: float, shift: float) -> float:
+    """Play hysteresis: xi only moves where a major branch pushes it (scalars only, as `quiet`)."""
     heat = _logistic(a * (t - b * s - c))
     cool = _logistic(a * (t - b_cool * s - c + shift))
     return min(max(x, cool), heat)

@@ -179,8 +179,7 @@ class FrontEndBatch:
             np.asarray(n_on, dtype=np.int64), r_ohm, np.asarray(emf_v, dtype=np.float64), t0_s, self.t_offsets,
             self.noise.table, offsets, r_mode, vs_div, tc_open, self.thermocouple_reading_c(tamb_c),
             np.asarray(displacement_mm, dtype=np.float64), self._kernel_params, self.transient_weight,
-            self.adc.full_scale, blocks["gate"], blocks["vd_code"], blocks["vs_code"], blocks["tamb_code"],
-            blocks["enc_count"],
+            self.adc.full_scale, blocks, 0, -1,
         )
 
 

@@ -36,18 +36,21 @@ def sample_period(
     n_on: np.ndarray, r_ohm: np.ndarray, emf_v: np.ndarray, t0_s: float, t_offsets: np.ndarray,
     noise: np.ndarray, offsets: np.ndarray, r_mode: np.ndarray, vs_div: np.ndarray, tc_open: np.ndarray,
     tc_reading_c: np.ndarray, displacement_mm: np.ndarray, p: np.ndarray, transient_weight: np.ndarray,
-    full_scale: int,
-    gate: np.ndarray, vd_code: np.ndarray, vs_code: np.ndarray, tamb_code: np.ndarray, enc: np.ndarray,
+    full_scale: int, blocks: np.ndarray, first_seq: int, t_us_step: int,
 ) -> None:
     """p = (ripple_v, r_o, source_ohm, b, vs_sag, vd_kick, vd_gain, vd_rail, vd_div, tc_open_v, adc_scale,
     open_ohm, short_ohm, ripple_w, tc_offset_c, tc_c_per_v, counts_per_mm);
-    noise is the shared (sample, channel) table, row i reads it from offsets[i]."""
+    noise is the shared (sample, channel) table, row i reads it from offsets[i].
+    blocks: (rows, n) SAMPLE_DTYPE, written a whole sample at a time (its field views would be five
+    strided arrays: more address arithmetic than the sample's own); its seq and t_us too, as `stamp`
+    writes them, unless t_us_step < 0 (the caller stamps)."""
     ripple_v, r_o, source_ohm, b = p[0], p[1], p[2], p[3]
     vs_sag, vd_kick, vd_gain, vd_rail, vd_div = p[4], p[5], p[6], p[7], p[8]
     tc_open_v, adc_scale, open_ohm, short_ohm = p[9], p[10], p[11], p[12]
     ripple_w, tc_offset_c, tc_c_per_v, counts_per_mm = p[13], p[14], p[15], p[16]
     rows, n = r_ohm.shape
     k = transient_weight.size
+    stamping = t_us_step >= 0
     # the supply ripple, the same for every row; only ON samples read it
     phase = t0_s * ripple_w
     ripple = np.empty(n)
@@ -62,43 +65,46 @@ def sample_period(
         div = vs_div[i]
         m = n_on[i]
         tc_is_open = tc_open[i]
-        for j in range(m):
-            if mode == R_OPEN:
-                r = open_ohm
-            elif mode == R_SHORT:
-                r = short_ohm
+        for j in range(n):
+            out = blocks[i, j]
+            if stamping:
+                seq = first_seq + j
+                out.seq = seq
+                out.t_us = seq * t_us_step
+            nz = noise[off + j]
+            if j < m:
+                if mode == R_OPEN:
+                    r = open_ohm
+                elif mode == R_SHORT:
+                    r = short_ohm
+                else:
+                    r = r_ohm[i, j]
+                e = ripple[j] * ripple_v + e_row
+                leg = r + r_o
+                droop = 1.0 if mode == R_OPEN else leg / (leg + source_ohm)
+                vb = droop * e
+                vd = r / leg
+                vd -= b
+                vd *= vb
+                if j < k:
+                    w = transient_weight[j]
+                    vb *= 1.0 - vs_sag * w
+                    vd *= 1.0 - vs_sag * w
+                    vd += vd_kick * w
+                vs_v = nz[0] + vb * div
+                vd_v = (nz[1] + vd) * vd_gain
+                vd_v = min(max(vd_v, 0.0), vd_rail) * vd_div
+                out.gate = 1
             else:
-                r = r_ohm[i, j]
-            e = ripple[j] * ripple_v + e_row
-            leg = r + r_o
-            droop = 1.0 if mode == R_OPEN else leg / (leg + source_ohm)
-            vb = droop * e
-            vd = r / leg
-            vd -= b
-            vd *= vb
-            if j < k:
-                w = transient_weight[j]
-                vb *= 1.0 - vs_sag * w
-                vd *= 1.0 - vs_sag * w
-                vd += vd_kick * w
-            vs_v = noise[off + j, 0] + vb * div
-            vd_v = (noise[off + j, 1] + vd) * vd_gain
-            vd_v = min(max(vd_v, 0.0), vd_rail) * vd_div
-            tc_v = tc_open_v if tc_is_open else noise[off + j, 2] + tc_row
-            gate[i, j] = 1
-            vs_code[i, j] = _code(vs_v, adc_scale, full_scale)
-            vd_code[i, j] = _code(vd_v, adc_scale, full_scale)
-            tamb_code[i, j] = _code(tc_v, adc_scale, full_scale)
-            enc[i, j] = counts
-        # gate OFF: the bridge is unpowered, the channels read their noise alone
-        for j in range(max(m, 0), n):
-            vd_v = min(max(noise[off + j, 1] * vd_gain, 0.0), vd_rail) * vd_div
-            tc_v = tc_open_v if tc_is_open else noise[off + j, 2] + tc_row
-            gate[i, j] = 0
-            vs_code[i, j] = _code(noise[off + j, 0], adc_scale, full_scale)
-            vd_code[i, j] = _code(vd_v, adc_scale, full_scale)
-            tamb_code[i, j] = _code(tc_v, adc_scale, full_scale)
-            enc[i, j] = counts
+                # gate OFF: the bridge is unpowered, the channels read their noise alone
+                vs_v = nz[0]
+                vd_v = min(max(nz[1] * vd_gain, 0.0), vd_rail) * vd_div
+                out.gate = 0
+            tc_v = tc_open_v if tc_is_open else nz[2] + tc_row
+            out.vs_code = _code(vs_v, adc_scale, full_scale)
+            out.vd_code = _code(vd_v, adc_scale, full_scale)
+            out.tamb_code = _code(tc_v, adc_scale, full_scale)
+            out.enc_count = counts
 
 
 @njit(cache=True, nogil=True)

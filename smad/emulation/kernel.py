@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from smad.chain.kernel import heating_emf_rows, pwm_ticks, sample_period, stamp
+from smad.chain.kernel import heating_emf_rows, pwm_ticks, sample_period
 from smad.plant.hysteresis import advance_lumped
 from smad.plant.kernel import chamber_rows, finish_period, heat_grid
 from smad.plant.segments import advance_segments
@@ -68,14 +68,11 @@ def _outputs(
     transient_weight: np.ndarray, ip: np.ndarray, blocks: np.ndarray, displacement: np.ndarray,
 ) -> None:
     """The board's stamps, the encoder ((length0 - length) * 1000 mm) and FrontEndBatch.sample into
-    blocks (SAMPLE_DTYPE; its field views are taken here: a view made in Python costs more than the
-    arithmetic of a row)."""
-    stamp(blocks["seq"], blocks["t_us"], first_seq, ip[I_T_US_STEP])
+    blocks (SAMPLE_DTYPE), in one pass over the samples."""
     for i in range(length.size):
         displacement[i] = (length0[i] - length[i]) * 1000.0
     sample_period(n_on, r, emf, t0_s, t_offsets, noise, offsets, r_mode, vs_div, tc_open, tc_reading, displacement,
-                  chain_p, transient_weight, ip[I_FULL_SCALE], blocks["gate"], blocks["vd_code"], blocks["vs_code"],
-                  blocks["tamb_code"], blocks["enc_count"])
+                  chain_p, transient_weight, ip[I_FULL_SCALE], blocks, first_seq, ip[I_T_US_STEP])
 
 
 @njit(cache=True, nogil=True)

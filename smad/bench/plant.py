@@ -32,8 +32,9 @@ def _run(cfg: Mapping[str, Any], seconds: float, seed: int, rows: int) -> tuple[
     for k in range(n_periods):
         blocks, _ = boards.run_period(duties[k // per_step])
         reduced = processor.reduce(blocks[:, :cutoff])
+        t_s = boards.t_s
         for i in range(rows):  # the records a controller would get
-            processor.record(reduced, i, k, boards.t_s, cutoff)
+            processor.record(reduced, i, k, t_s, cutoff)
     wall_s = time.perf_counter() - start
     cpu_s = time.process_time() - cpu0
     return n_periods * boards.period_s * rows, wall_s, n_periods * boards.samples_per_period * rows, cpu_s

@@ -232,7 +232,8 @@ class EmulatedBoards:
         duty = np.asarray(duties, dtype=np.float64)
         n_on = np.empty(rows, dtype=np.int64)
         h_factor, heat_emf, displacement = self._fused_scratch   # read within this call only
-        t_end, xi_end, strain, length, r_end, power_w = np.empty((6, rows))   # the truth: fresh every period
+        truth = np.empty((6, rows))   # fresh every period; indexed, not unpacked (iterating makes views slowly)
+        t_end, xi_end, strain, length, r_end, power_w = truth[0], truth[1], truth[2], truth[3], truth[4], truth[5]
         blocks = np.empty((rows, n), dtype=SAMPLE_DTYPE)
         fp, ip, emf, on = self._fused_floats, self._fused_ints, self._supply_emf, self._conducting
         noise = front.noise

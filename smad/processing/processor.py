@@ -152,9 +152,10 @@ class DataProcessor:
             windows = windows.copy()
         rows = windows.shape[0]
         out = _ReducedSlots()   # ReducedRows(...), as _new_record builds a PeriodRecord
-        out.supply_v, out.resistance_ohm, out.tamb_c, out.displacement_mm = (np.empty(rows) for _ in range(4))
-        out.samples_used, out.duty_applied = np.empty(rows, dtype=np.int64), np.empty(rows)
-        out.adc_saturated, out._columns = np.empty(rows, dtype=np.int64), None
+        f, n = np.empty((5, rows)), np.empty((2, rows), dtype=np.int64)   # rows of two arrays: fewer allocations
+        out.supply_v, out.resistance_ohm, out.tamb_c, out.displacement_mm = f[0], f[1], f[2], f[3]
+        out.duty_applied = f[4]
+        out.samples_used, out.adc_saturated, out._columns = n[0], n[1], None
         out.__class__ = ReducedRows
         kernel.reduce_blocks(
             windows, self.drop, self.vd_per_code, self.vs_per_code, self._method, self._coefficients, _MIN_SUPPLY_V,
@@ -166,11 +167,20 @@ class DataProcessor:
 
     @staticmethod
     def record(rows: ReducedRows, i: int, period_index: int, t_s: float, samples_total: int) -> PeriodRecord:
-        supply_v, resistance_ohm, tamb_c, displacement_mm, used, duty, saturated = rows.columns()[i]
-        return _new_record(
-            period_index, t_s, supply_v, resistance_ohm, tamb_c, displacement_mm, used, samples_total, duty,
-            saturated,
-        )
+        """Row i's record: _new_record written out, as this runs once per trial per period."""
+        cols = rows._columns
+        if cols is None:
+            cols = rows.columns()
+        rec = _RecordSlots()
+        rec.period_index = period_index
+        rec.t_s = t_s
+        (rec.supply_v, rec.resistance_ohm, rec.tamb_c, rec.displacement_mm, rec.samples_used, rec.duty_applied,
+         rec.adc_saturated) = cols[i]
+        rec.samples_total = samples_total
+        rec.samples_lost = 0
+        rec.on_samples_lost = 0
+        rec.__class__ = PeriodRecord
+        return rec  # type: ignore[return-value]
 
     def process(self, window: np.ndarray, period_index: int, t_s: float) -> PeriodRecord:
         """One window (any length, any gate pattern) -> its record."""

@@ -22,7 +22,10 @@ from smad.chain.bridge import known_leg_ratio
 from smad.chain.faults import OPEN_WIRE_OHM, SAG_FRACTION, SHORT_RESIDUAL_OHM
 from smad.config import ChainConfig, EnvironmentConfig
 
-_NOISE_PERIODS = 64
+# periods of noise offsets each row draws at a time: a draw's fixed cost (~15 us a generator) is
+# most of its cost, and the offsets are the same numbers however they are chunked (the generator's
+# stream does not depend on the sizes it is asked for)
+_NOISE_PERIODS = 4096
 _THERMOCOUPLE_OPEN_V = 11.0  # up-scale burnout drive, beyond the ADC's range
 _NO_FAULTS: frozenset[str] = frozenset()
 
@@ -56,7 +59,7 @@ class _NoiseOffsets:
 
     Drawing 600 normals a period costs more than all the physics, so each period reads a window
     of a shared table at an offset each board's own generator draws: white to the processor, and
-    still a function of the board's seed alone. Every row draws _NOISE_PERIODS * 4 offsets at a
+    still a function of the board's seed alone. Every row draws _NOISE_PERIODS offsets at a
     time, all rows in the same period.
     """
 
@@ -72,8 +75,8 @@ class _NoiseOffsets:
         if self.i >= len(self.offsets):
             high = len(self.table) - self.n
             self.offsets = np.stack(
-                [rng.integers(0, high, size=_NOISE_PERIODS * 4) for rng in self.rngs], axis=1
-            ) if self.rngs else np.empty((_NOISE_PERIODS * 4, 0), dtype=np.int64)
+                [rng.integers(0, high, size=_NOISE_PERIODS) for rng in self.rngs], axis=1
+            ) if self.rngs else np.empty((_NOISE_PERIODS, 0), dtype=np.int64)
             self.i = 0
         off = self.offsets[self.i]
         self.i += 1

@@ -152,7 +152,7 @@ class EmulatedBoards:
         amb = self.ambient_rows
         self._chamber = (amb._setpoint, amb._band, amb._cycle, amb._phase, amb._static, amb._static_c, amb.vector_rows)
         self._conducting = np.ones(self.rows, dtype=np.bool_)
-        self._fused_scratch = np.empty((3, self.rows))
+        self._fused_scratch = (np.empty(self.rows), np.empty(self.rows), np.empty(self.rows))
         if plant.segments > 1:
             return "segments"
         return "play" if plant.hysteresis == "play" else "loops"

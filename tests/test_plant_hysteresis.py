@@ -110,3 +110,24 @@ def test_sim_hysteresis_cli_prints_loops_and_draws_them(tmp_path, capsys):
     with pytest.raises(SystemExit) as bad:
         main(["sim", "hysteresis", "--stress-mpa", "-5"])
     assert bad.value.code == 2
+
+
+def test_quiet_is_exactly_the_moves_that_leave_the_stack_alone():
+    # the kernels skip _move when quiet() says a move neither reverses nor wipes out: on a random
+    # walk through nested loops that must be exactly the moves after which depth and stack stand
+    rng = np.random.default_rng(7)
+    u_path = C + np.cumsum(rng.normal(0.0, 3.0, 4000)) % 120.0 - 60.0
+    stack_u, stack_xi, depth, extreme = hysteresis.initial_state(1, u_path[:1])
+    kinds = set()
+    for u in u_path[1:]:
+        d = int(depth[0])
+        q = hysteresis.quiet(u, d, stack_u[0, d - 1], stack_u[0, d - 2], extreme[0])
+        before = stack_u.copy(), stack_xi.copy()
+        hysteresis._move(0, u, stack_u, stack_xi, depth, extreme, A, C, SHIFT)
+        assert extreme[0] == u
+        if q:
+            assert depth[0] == d and np.array_equal(stack_u, before[0]) and np.array_equal(stack_xi, before[1])
+        else:
+            assert depth[0] != d
+        kinds.add((q, int(depth[0]) - d))
+    assert {(True, 0), (False, 1), (False, -2)} <= kinds   # quiet moves, reversals and wipe-outs all met

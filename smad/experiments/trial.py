@@ -6,6 +6,7 @@ executor, which is what lets a campaign fan out over processes or a Dask cluster
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -330,24 +331,34 @@ def simulate_trial(cfg: Mapping[str, Any], spec: TrialSpec) -> TrialRun:
 
 # ---------------------------------------------------------------- several channels on one board (issue 14)
 
-def _simulate_channel_trials(cfg: Any, specs: Sequence[TrialSpec]) -> list[TrialRun]:
-    """simulate_trials for a C-channel config: specs packed C to a board by (condition, setpoint), and
-    every board of one plant run as one lockstep batch (boards of different chambers share a batch as
-    single-channel trials do: a board's results depend on its own channels only)."""
-    channels = cfg.channel_count
-    plants: dict[tuple[tuple[str, float], ...], dict[tuple[str, float], list[int]]] = {}
+def pack_boards(specs: Sequence[TrialSpec], channels: int) -> list[list[int]]:
+    """Which trials share a board on a C-channel config: indices into `specs`, C consecutive trials of
+    one plant (condition R's draws) and one (condition, chamber setpoint), in order of first appearance;
+    only a kind's last board may have fewer than C (its other channels idle). A campaign packs its
+    whole spec list once (smad.experiments.campaign.campaign_chunks), so a trial's board, and with it
+    its chamber and channel, is the same whatever the chunking and --jobs."""
+    kinds: dict[tuple[tuple[tuple[str, float], ...], str, float], list[int]] = {}
     for i, spec in enumerate(specs):
-        plants.setdefault(spec.plant_overrides, {}).setdefault((spec.condition, spec.tamb_c), []).append(i)
+        kinds.setdefault((spec.plant_overrides, spec.condition, spec.tamb_c), []).append(i)
+    by_plant: dict[tuple[tuple[str, float], ...], list[list[int]]] = {}
+    for (plant, _, _), idx in kinds.items():
+        by_plant.setdefault(plant, []).extend(idx[j:j + channels] for j in range(0, len(idx), channels))
+    return [board for boards in by_plant.values() for board in boards]
+
+
+def _simulate_channel_trials(cfg: Any, specs: Sequence[TrialSpec]) -> list[TrialRun]:
+    """simulate_trials for a C-channel config: specs packed C to a board (pack_boards), and every board of
+    one plant run as one lockstep batch (boards of different chambers share a batch as single-channel
+    trials do: a board's results depend on its own channels only)."""
+    channels = cfg.channel_count
+    plants: dict[tuple[tuple[str, float], ...], list[list[int]]] = {}
+    for board in pack_boards(specs, channels):
+        plants.setdefault(specs[board[0]].plant_overrides, []).append(board)
     runs: list[TrialRun | None] = [None] * len(specs)
-    for kinds in plants.values():
-        boards: list[list[tuple[TrialSpec, Any] | None]] = []
-        order: list[int] = []
-        for idx in kinds.values():
-            for j in range(0, len(idx), channels):
-                members = idx[j:j + channels]
-                boards.append([(specs[i], specs[i].seed) for i in members] + [None] * (channels - len(members)))
-                order += members
-        done = simulate_board_trials(trial_config(cfg, specs[order[0]]), boards)
+    for boards in plants.values():
+        members = [[(specs[i], specs[i].seed) for i in board] + [None] * (channels - len(board)) for board in boards]
+        order = [i for board in boards for i in board]
+        done = simulate_board_trials(trial_config(cfg, specs[order[0]]), members)
         for i, run in zip(order, done, strict=True):
             runs[i] = run
     return [r for r in runs if r is not None]
@@ -450,6 +461,9 @@ def plant_zero_shift_pct(cfg: Mapping[str, Any]) -> float:
     return _PLANT_ZERO_SHIFT[key]
 
 
+_ZERO_SHIFT: dict[tuple[Any, ...], dict[str, Any]] = {}
+
+
 def zero_shift_experiment(
     cfg: Mapping[str, Any], seed: int = 0, low_mpa: float | None = None, high_mpa: float | None = None,
     tamb_c: float | None = None, hold_s: float = 6.0, cycles: int = 3,
@@ -457,7 +471,20 @@ def zero_shift_experiment(
     """Fig. 7.30: actuate fully with the no-priming controller, then swap the load between the low
     and high stress every hold_s; the zero-strain shift is the mean plateau difference over 28.3 cm.
 
-    It measures what the 0.417 % adjustment of 7.5.2.3 stands for, on the simulated wire."""
+    It measures what the 0.417 % adjustment of 7.5.2.3 stands for, on the simulated wire. Memoised
+    per process (config hash and arguments): a campaign's condition C and its report both need it."""
+    from smad.config import config_hash
+
+    key = (config_hash(cfg), seed, low_mpa, high_mpa, tamb_c, hold_s, cycles)
+    if key not in _ZERO_SHIFT:
+        _ZERO_SHIFT[key] = _zero_shift_experiment(cfg, seed, low_mpa, high_mpa, tamb_c, hold_s, cycles)
+    return copy.deepcopy(_ZERO_SHIFT[key])
+
+
+def _zero_shift_experiment(
+    cfg: Mapping[str, Any], seed: int, low_mpa: float | None, high_mpa: float | None,
+    tamb_c: float | None, hold_s: float, cycles: int,
+) -> dict[str, Any]:
     from smad.control.base import Command
     from smad.control.registry import make_controller
     from smad.emulation.scenario import Scenario

@@ -109,11 +109,16 @@ class PrimingV2Controller(PrimingController):
         inv = self.inverse
         lo, hi = self.stress_lo_mpa, self.stress_hi_mpa
         steps = 40
-        slope_c_mpa = max(
+        peak_slope_c_mpa = max(
             (inv.t_peak_c(lo + (i + 1) * (hi - lo) / steps) - inv.t_peak_c(lo + i * (hi - lo) / steps))
             / ((hi - lo) / steps) for i in range(steps)
         )
-        self.peak_slope_c_mpa = slope_c_mpa
+        # What a load going off must not reach is the wire's resume point, the hottest u = T − bσ it
+        # has been at (return-point memory on both the minor-loop and the play plant), and that moves
+        # by the Clausius–Clapeyron b per MPa; the R peak of a fresh wire moves by df/dσ, a little less.
+        slope_c_mpa = max(peak_slope_c_mpa, self.model.b_c_per_mpa)
+        self.peak_slope_c_mpa = peak_slope_c_mpa
+        self.resume_slope_c_mpa = slope_c_mpa
         self.drift_c = self.cusum_drift_c
         self.detect_periods = self._detection_periods(self.drift_c)
         self.t_buffer_c = self.t_buffer_nominal_c = self._buffer_c(self.drift_c)
@@ -134,8 +139,8 @@ class PrimingV2Controller(PrimingController):
         b = (1.0 - a) / m.conductance_w_c
         self.gain_t = a + 1.0 - 2.0 * p                 # °C per °C of innovation
         self.gain_p_w = (1.0 - p) ** 2 / b              # W per °C of innovation
-        self.derived = {"t_buffer_c": self.t_buffer_c, "k_e": self.k_e, "peak_slope_c_mpa": slope_c_mpa,
-                        "detect_periods": self.detect_periods,
+        self.derived = {"t_buffer_c": self.t_buffer_c, "k_e": self.k_e, "peak_slope_c_mpa": peak_slope_c_mpa,
+                        "resume_slope_c_mpa": slope_c_mpa, "detect_periods": self.detect_periods,
                         "observer_gain_t": self.gain_t, "observer_gain_p_w_c": self.gain_p_w,
                         "actuation_ramp_power_w": ramp_w}
 
@@ -143,7 +148,7 @@ class PrimingV2Controller(PrimingController):
         """T_buffer for a CUSUM drift: the heat goes off the period after the alarm; by then the
         peak has come this much closer."""
         periods = self._detection_periods(drift_c)
-        return self.peak_slope_c_mpa * self._load_moved_mpa((periods + 1) * self.dt_s) + self.noise_margin_c
+        return self.resume_slope_c_mpa * self._load_moved_mpa((periods + 1) * self.dt_s) + self.noise_margin_c
 
     def _drift_for_hold_c(self) -> float:
         """The CUSUM drift at this hold: at least cusum_drift_c, and what a convection change of
@@ -192,6 +197,7 @@ class PrimingV2Controller(PrimingController):
         self.quiet_periods = 0
         self.phase_since_k = 0
         self.reprimes = 0
+        self.top_offset_c = 0.0          # hottest point reached at trg.R above the peak record (°C)
         self.hold_records = 0            # thermometer readings since the last anchoring
         self._own_correction_c = self._prev_correction_c = 0.0   # what the observer moved T̃ by
         self._own_correction_w = 0.0     # ... and P_d by, this period
@@ -228,7 +234,14 @@ class PrimingV2Controller(PrimingController):
 
     def _enter_maintain(self, k: int, transitions: list[Transition]) -> None:
         self._loops_paused = False
+        top_c = self.t_top_max_c
         super()._enter_maintain(k, transitions)
+        # The buffer is counted from the hottest point the search reached (the top of the trg.R
+        # period's ON window, in the estimator's own scale), not from the peak record: that is where
+        # the wire would resume transforming. The peak record lies 0-3 °C below it (the ramp goes on
+        # for the period the detector needs), so counting from the peak held the wire that much
+        # further off, at random: t_AD and SV both grow with the distance (docs/priming-v2.md).
+        self.top_offset_c = max(0.0, top_c - self.t_peak_c) if math.isfinite(top_c) else 0.0
         self._anchor()
 
     def _anchor(self) -> None:
@@ -242,7 +255,12 @@ class PrimingV2Controller(PrimingController):
         # the detector's drift and the buffer it implies, for this hold's distance from ambient
         self.drift_c = self._drift_for_hold_c()
         self.t_buffer_c = self._buffer_c(self.drift_c)
-        self.t_ref_c = self.t_peak_c - self.t_buffer_c
+        self.t_ref_c = self._hold_c()
+
+    def _hold_c(self) -> float:
+        """T_ref of the hold: T_buffer below the resume point (the peak found, plus how far the search
+        went past it; moved with σ̂ by a load going on)."""
+        return self.t_peak_c + self.top_offset_c - self.t_buffer_c
 
     def _outer(self, k: int, transitions: list[Transition]) -> None:
         if self.state is _MAINTAIN:
@@ -265,7 +283,7 @@ class PrimingV2Controller(PrimingController):
                 return
             if change > 0:
                 self._start_load_on(k, transitions)
-            self.t_ref_c = self.t_peak_c - self.t_buffer_c
+            self.t_ref_c = self._hold_c()
         elif self.phase == LOAD_ON:
             self._load_on(k, transitions)
         else:  # COOL: wait at the measuring duty until the load has settled
@@ -397,7 +415,7 @@ class PrimingV2Controller(PrimingController):
         quiet = abs(moved_c) < self.drift_c                       # False on NaN
         self.quiet_periods = self.quiet_periods + 1 if quiet else 0
         waited_s = (k - self.phase_since_k) * self.dt_s
-        self.t_ref_c = self.t_peak_c - self.t_buffer_c
+        self.t_ref_c = self._hold_c()
         if waited_s >= self.cool_max_s or (waited_s >= self.cool_min_s and self.quiet_periods >= self.settle_periods):
             # Not searched again: the wire primed at the lighter load has already transformed past
             # the heavier load's peak fraction, so finding the new R peak would transform it further.
@@ -415,7 +433,7 @@ class PrimingV2Controller(PrimingController):
         moved_c = t_r - on_c - self._load_on_ref_c
         self._set_stress(self.stress_est_mpa + moved_c / self._temp_per_mpa())
         self.innovation_c = self._load_on_ref_c
-        self.t_ref_c = self.t_peak_c - self.t_buffer_c
+        self.t_ref_c = self._hold_c()
         return moved_c
 
     def _temp_per_mpa(self) -> float:
@@ -426,12 +444,11 @@ class PrimingV2Controller(PrimingController):
         # not clipped to the design range: the thermometer needs the stress its reading implies (the
         # anchor's σ̂ carries the detected peak's offset), and LOAD_ON's bookkeeping assumes σ̂ moved
         new = max(stress_mpa, 0.0)
-        # Moved along the model's f (6.6) from the detected peak. The transformation itself moves by
-        # the Clausius–Clapeyron b (≈ 0.19 °C/MPa against df/dσ ≈ 0.17), so the hold ends ≈ 3 °C
-        # lower in u = T − bσ than before a 176 MPa rise: the margin for σ̂ read ~10-20 MPa high
-        # (martensite re-formed during the detection raises R as stress does).
-        inv = self.inverse
-        self.t_peak_c += inv.t_peak_c(new) - inv.t_peak_c(self.stress_est_mpa)
+        # Moved along the Clausius–Clapeyron b: the held wire's fraction follows u = T − bσ on both
+        # branches, so keeping u is what keeps it from re-forming martensite. (Along the model's f,
+        # ≈ 0.17 °C/MPa, the hold ended ≈ 3 °C lower in u after a 176 MPa rise; the wire re-formed
+        # ~0.01 more of ξ and was held further from its resume point: tuning seed 6, C/l2h.)
+        self.t_peak_c += self.model.b_c_per_mpa * (new - self.stress_est_mpa)
         self.stress_est_mpa = new
 
     def _open_loop_duty(self) -> float | None:

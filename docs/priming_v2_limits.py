@@ -1,0 +1,118 @@
+"""What limits priming-v2's unmet goals, computed from the model and from campaign rows
+(docs/priming-v2.md, "What limits each goal").
+
+    .venv/bin/python docs/priming_v2_limits.py [DIR ...]
+
+Without DIR: the SV floor (the plant's minor loops, the config's numbers) and the spread that the
+40 ms period alone gives setting means of n trials. With campaign DIRs (`smad sim campaign --out
+DIR`): also t_AD against the distance to the resume point at the command, from their trials.csv.
+Nothing is typed in: every number comes from the config, the plant's own hysteresis kernel, or rows.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from smad.config import load_config
+from smad.control.registry import make_controller
+from smad.plant.hysteresis import branch_xi
+
+
+def sv_floor(cfg) -> list[str]:
+    """SV_min of a wire primed at its resume point and then held dT below it.
+
+    The held wire sits on the cooling minor branch that starts at the hottest point it reached
+    (Madill-Wang: the major cooling branch rescaled through that point): it re-forms martensite as it
+    cools to the hold, so its strain at trg.R lies below the hold's by eps_M(sigma) * d_xi(dT). SV is
+    measured over MAINTAIN from trg.R on, so that difference is SV_min whatever the controller does
+    afterwards; dT cannot be less than T_buffer (the margin to the resume point a load going off needs).
+    """
+    ph = cfg["plant"]["phase"]
+    a, b, c = ph["a_per_c"], ph["b_c_per_mpa"], ph["c_c"]
+    strain = cfg["plant"]["strain"]
+    eps0, eps1 = strain["martensite_strain_pct"], strain["martensite_strain_pct_per_mpa"]
+    ctl = make_controller(cfg, "priming-v2")
+    inv = ctl.inverse
+    buffers = [("T_buffer", ctl.t_buffer_c)]
+    # the widest buffer: the hold farthest above ambient (coldest chamber, heaviest load)
+    m = ctl.model
+    excess = inv.t_peak_c(ctl.stress_hi_mpa) - ctl.t_buffer_c - ctl.coldest_ambient_c
+    gust = ctl.gust_h_fraction * m.conductance_w_c * excess * ctl.dt_s / m.heat_capacity_j_c
+    buffers.append(("T_buffer at -30 C", ctl._buffer_c(max(ctl.cusum_drift_c, gust))))
+    out = ["| stress | xi at the peak | dxi/dT just below it | strain per C | SV_min at "
+           + " | SV_min at ".join(f"{name} = {dt:.2f} C" for name, dt in buffers)
+           + " | largest dT for SV >= -0.05 % |", "|---|---|---|---|" + "---|" * len(buffers) + "---|"]
+    for sigma in (101.0, 189.0, 277.0):
+        t_pk = inv.t_peak_c(sigma)
+        u_r = t_pk - b * sigma
+        xi_r = 1.0 / (1.0 + math.exp(a * (u_r - c)))
+        off = ph["cooling_shift_c"] + (b - ph["cooling_b_c_per_mpa"]) * sigma
+        eps = eps0 + eps1 * sigma
+
+        def sv(dt: float, u_r: float = u_r, xi_r: float = xi_r, off: float = off, eps: float = eps) -> float:
+            return -(branch_xi(u_r - dt, u_r, xi_r, -math.inf, 1.0, a, c, off) - xi_r) * eps
+
+        slope = -sv(0.1) / 0.1 / eps
+        dts = np.linspace(0.0, 10.0, 1001)
+        ok = dts[np.array([sv(x) >= -0.05 for x in dts])]
+        cells = " | ".join(f"{sv(dt):+.3f} %" for _, dt in buffers)
+        out.append(f"| {sigma:.0f} MPa | {xi_r:.3f} | {slope:.4f} /C | {slope * eps:.4f} %/C | {cells} "
+                   f"| {ok.max():.1f} C |")
+    return out
+
+
+def spread_floor(trials: tuple[int, ...] = (3, 6, 21), settings: int = 24, period_s: float = 0.04,
+                 draws: int = 20000) -> list[str]:
+    """The spread (max - min) of `settings` setting means when every trial's t_AD is one period
+    count or the next with probability p, identically in every setting: what quantisation alone gives."""
+    rng = np.random.default_rng(0)
+    out = ["| trials per setting | p = 0.2 | p = 0.5 |", "|---|---|---|"]
+    for n in trials:
+        cells = []
+        for p in (0.2, 0.5):
+            means = rng.binomial(n, p, size=(draws, settings)) * period_s / n
+            spread = means.max(axis=1) - means.min(axis=1)
+            cells.append(f"median {np.median(spread):.3f} s, 90 % below {np.quantile(spread, 0.9):.3f} s")
+        out.append(f"| {n} | " + " | ".join(cells) + " |")
+    return out
+
+
+def tad_against_margin(dirs: list[str]) -> list[str]:
+    """t_AD per trial against the true distance below the resume point at the command."""
+    by_tad: dict[float, list[float]] = defaultdict(list)
+    for d in dirs:
+        with open(Path(d) / "trials.csv", newline="") as fh:
+            for r in csv.DictReader(fh):
+                if r["controller"] != "priming-v2" or r["t_ad_s"] in ("", "nan"):
+                    continue
+                margin = float(r["margin_at_command_c"])
+                if math.isfinite(margin):
+                    by_tad[round(float(r["t_ad_s"]), 2)].append(margin)
+    out = ["| t_AD | trials | margin at the command (C): 10th-90th percentile |", "|---|---|---|"]
+    for tad in sorted(by_tad):
+        m = np.array(by_tad[tad])
+        out.append(f"| {tad:.2f} s | {m.size} | {np.quantile(m, 0.1):.1f} ... {np.quantile(m, 0.9):.1f} |")
+    return out
+
+
+def main(argv: list[str]) -> int:
+    cfg = load_config()
+    print("**SV floor** (plant.phase and plant.strain of the default config):\n")
+    print("\n".join(sv_floor(cfg)))
+    print("\n**Spread of setting means from the 40 ms period alone** (24 settings, every trial one "
+          "period count or the next with probability p):\n")
+    print("\n".join(spread_floor()))
+    if argv:
+        print("\n**t_AD against the wire's distance below its R peak at the command** (" + ", ".join(argv) + "):\n")
+        print("\n".join(tad_against_margin(argv)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))

@@ -2,10 +2,13 @@
 (docs/priming-v2.md, "What limits each goal").
 
     .venv/bin/python docs/priming_v2_limits.py [DIR ...]
+    .venv/bin/python docs/priming_v2_limits.py --holds SEED
 
 Without DIR: the SV floor (the plant's minor loops, the config's numbers) and the spread that the
 40 ms period alone gives setting means of n trials. With campaign DIRs (`smad sim campaign --out
-DIR`): also t_AD against the distance to the resume point at the command, from their trials.csv.
+DIR`): also t_AD against the distance to the R peak at the command, from their trials.csv. With
+--holds SEED: one condition-A trial per setting of that campaign seed, run here, SV_min against what
+the minor loops predict for its own hold, the true temperature's wander and the thermometer's noise.
 Nothing is typed in: every number comes from the config, the plant's own hysteresis kernel, or rows.
 """
 
@@ -101,8 +104,46 @@ def tad_against_margin(dirs: list[str]) -> list[str]:
     return out
 
 
+def holds(cfg, seed: int) -> list[str]:
+    """One condition-A trial per setting (campaign seed `seed`, trial 0): SV_min against what the
+    plant's minor loops give for the trial's own distance from its hottest point to its hold, and
+    what else moves the held wire (the true temperature's wander, the thermometer's noise)."""
+    from smad.experiments.conditions import condition_specs
+    from smad.experiments.trial import simulate_trials
+
+    ph = cfg["plant"]["phase"]
+    a, b, c = ph["a_per_c"], ph["b_c_per_mpa"], ph["c_c"]
+    strain = cfg["plant"]["strain"]
+    out = ["| setting | SV_min | minor loops predict | hottest recorded T - hold (true, at period starts) "
+           "| T_buffer | SV_max | true T std in the hold | thermometer noise per period | t_AD |", "|---|---|---|---|---|---|---|---|---|"]
+    for run in simulate_trials(cfg, condition_specs(cfg, "A", ["priming-v2"], 1, seed)):
+        sim = run.sim
+        idx = np.flatnonzero([str(x).endswith("MAINTAIN") for x in sim.state])
+        i0, hold = idx[0], idx[idx > idx[0] + 50]          # the hold: 2 s after trg.R on
+        t, xi, eps, sig = sim.truth_temp_c, sim.truth_xi_m, sim.truth_strain_pct, sim.truth_stress_mpa
+        top = idx[:5]
+        u_r, xi_r = t[top].max() - b * sig[i0], xi[top].min()
+        off = ph["cooling_shift_c"] + (b - ph["cooling_b_c_per_mpa"]) * sig[i0]
+        xi_h = branch_xi(t[hold].mean() - b * sig[i0], u_r, xi_r, -math.inf, 1.0, a, c, off)
+        eps_m = strain["martensite_strain_pct"] + strain["martensite_strain_pct_per_mpa"] * sig[i0]
+        predicted = -(xi_h - xi_r) * eps_m
+        err = sim.observables["t_r_c"][hold] - t[hold]
+        err = err[np.isfinite(err)]
+        out.append(f"| {run.spec.setting} | {eps[idx].min() - eps[idx].mean():+.3f} % | {predicted:+.3f} % "
+                   f"| {t[top].max() - t[hold].mean():.2f} C | {sim.observables['t_buffer_c'][hold[-1]]:.2f} C "
+                   f"| {eps[idx].max() - eps[idx].mean():+.3f} % "
+                   f"| {t[hold].std():.2f} C | {np.diff(err).std() / math.sqrt(2):.3f} C "
+                   f"| {run.metrics['t_ad_s']:.2f} s |")
+    return out
+
+
 def main(argv: list[str]) -> int:
     cfg = load_config()
+    if argv[:1] == ["--holds"]:
+        seed = int(argv[1])
+        print(f"**Held wires** (condition A, campaign seed {seed}, trial 0 of each setting):\n")
+        print("\n".join(holds(cfg, seed)))
+        return 0
     print("**SV floor** (plant.phase and plant.strain of the default config):\n")
     print("\n".join(sv_floor(cfg)))
     print("\n**Spread of setting means from the 40 ms period alone** (24 settings, every trial one "

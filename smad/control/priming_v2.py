@@ -28,18 +28,21 @@ What changes is how MAINTAIN knows where the wire is (thesis chapter 8; docs/pri
    at the new stress. A load going on (LOAD_ON) is the opposite case: more stress raises the
    transformation (Clausius–Clapeyron), so cooling would let the wire re-form martensite. The
    heat is kept: what the observer did about the rise is undone, σ̂ follows the thermometer at its
-   frozen-branch slope ((∂R/∂σ)/(∂R/∂T)) while the load moves, the hold moves up with σ̂ along the
-   model's f, and the wire is held there without a new search (primed at the lighter load, it is
+   frozen-branch slope ((∂R/∂σ)/(∂R/∂T)) while the load moves, the hold moves up with σ̂ by b (so
+   u = T − bσ stays where it was), and the wire is held there without a new search (primed at the lighter load, it is
    already past the heavier load's peak fraction). The state stays MAINTAIN; the observable
    `phase_code` tells the sub-phase (0 hold, 1 cool, 2 search, 3 load-on) and every step is logged
    as a transition.
 3. **T_buffer and K_e are derived, not tuned** (chapter 8, third point):
-       T_buffer = max|df/dσ| · Δσ(t_cut) + noise_margin_c
-   the distance the peak moves toward the wire before the heat is cut: Δσ(t) is the fastest load
-   change to survive (a raised cosine of load_step_mpa over load_step_s) and t_cut the period after
-   this controller's own CUSUM flags it (computed from cusum_drift_c/cusum_alarm_fall_c, so a
-   less sensitive detector gets a wider buffer). K_e follows from the inner loop's closed-loop pole
-   `inner_pole` (0 = deadbeat); the actuation ramp's power is checked against P_max.
+       T_buffer = max(b, max|df/dσ|) · Δσ(t_cut) + noise_margin_c
+   the distance the resume point moves toward the wire before the heat is cut: Δσ(t) is the fastest
+   load change to survive (a raised cosine of load_step_mpa over load_step_s) and t_cut the period
+   after this controller's own CUSUM flags it (computed from cusum_drift_c/cusum_alarm_fall_c, so a
+   less sensitive detector gets a wider buffer). The resume point is the hottest u = T − bσ the
+   wire reached (return-point memory), so the buffer is counted from the hottest point of the
+   search, not from the peak record, and it moves by the Clausius–Clapeyron b. K_e follows from the
+   inner loop's closed-loop pole `inner_pole` (0 = deadbeat); the actuation ramp's power is checked
+   against P_max.
 4. **V_s is fed forward** as in every smad controller (dc = R·P/V_s² with the latest measured V_s,
    6.4; the estimator's power is the period's V_s²/R), so a sag is a known input; what the supply
    model still gets wrong ends up in P_d.

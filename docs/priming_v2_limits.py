@@ -115,7 +115,8 @@ def holds(cfg, seed: int) -> list[str]:
     a, b, c = ph["a_per_c"], ph["b_c_per_mpa"], ph["c_c"]
     strain = cfg["plant"]["strain"]
     out = ["| setting | SV_min | minor loops predict | hottest recorded T - hold (true, at period starts) "
-           "| T_buffer | SV_max | true T std in the hold | thermometer noise per period | t_AD |", "|---|---|---|---|---|---|---|---|---|"]
+           "| T_buffer | SV_max | true T std in the hold | thermometer noise per period | t_AD |",
+           "|---|---|---|---|---|---|---|---|---|"]
     for run in simulate_trials(cfg, condition_specs(cfg, "A", ["priming-v2"], 1, seed)):
         sim = run.sim
         idx = np.flatnonzero([str(x).endswith("MAINTAIN") for x in sim.state])

@@ -8,6 +8,7 @@ were judged by smad.experiments.goals on that campaign's own trial rows.
 
 from __future__ import annotations
 
+import csv
 import json
 import sys
 from pathlib import Path
@@ -38,7 +39,20 @@ def main(argv: list[str]) -> int:
     for label, summary, _ in columns:
         meta = summary.get("campaign", {})
         print(f"- {label}: `{meta.get('command', '?')}` ({summary.get('trials')} trials, {meta.get('wall_s')} s wall)")
+    print()
+    print("Setting means of t_AD above 0.15 s: " + "; ".join(
+        f"{label}: {_slow_settings(Path(path))}" for label, path in (i.partition("=")[::2] for i in argv)) + ".")
     return 0
+
+
+def _slow_settings(run_dir: Path, goal_s: float = 0.15) -> str:
+    tads: dict[str, list[float]] = {}
+    with open(run_dir / "trials.csv", newline="") as fh:
+        for row in csv.DictReader(fh):
+            if row["controller"] == "priming-v2" and row["t_ad_s"] not in ("", "nan"):
+                tads.setdefault(row["setting"], []).append(float(row["t_ad_s"]))
+    slow = {k: sum(v) / len(v) for k, v in tads.items() if sum(v) / len(v) > goal_s + 1e-9}
+    return ", ".join(f"{k} {v:.3f} s" for k, v in sorted(slow.items())) or "none"
 
 
 if __name__ == "__main__":

@@ -26,12 +26,8 @@ CFG = with_overrides(load_config(), {**SHORT, **PLAY})
 def test_t_buffer_and_k_e_are_derived_from_the_load_change_the_detector_and_the_inner_pole() -> None:
     ctl = make_controller(CFG, "priming-v2")
     v2 = CFG["controller"]["priming_v2"]
-    assert 0.15 < ctl.derived["peak_slope_c_mpa"] < 0.2     # df/dσ of the model (Table 5.5: ≈ 0.17 °C/MPa)
-    # the resume point (the hottest u = T - bσ reached) moves by the Clausius-Clapeyron b, a little
-    # faster than the peak: the buffer is counted with the larger of the two
-    slope = ctl.derived["resume_slope_c_mpa"]
-    b_model = CFG["controller"]["model"]["phase"]["b_c_per_mpa"]
-    assert slope == pytest.approx(max(ctl.derived["peak_slope_c_mpa"], b_model))
+    slope = ctl.derived["peak_slope_c_mpa"]
+    assert 0.15 < slope < 0.2                     # df/dσ of the model (Table 5.5: ≈ 0.17 °C/MPa)
     # the CUSUM needs a few periods of the raised-cosine change; the heat goes off one period later
     k = ctl.derived["detect_periods"]
     assert 3 <= k <= 8
@@ -79,9 +75,9 @@ def test_v2_holds_the_wire_closer_to_its_peak_and_actuates_sooner(cold_heavy: di
         assert new["seed"] == old["seed"]
         assert not new["unintended_actuation"]
         assert new["margin_at_command_c"] < old["margin_at_command_c"]
-        # below the peak, by about T_buffer (wider at this hold's distance from ambient: 7.2 °C at -30 °C)
+        # below the peak, by about T_buffer (at this hold's distance from ambient: 6.7 °C at -30 °C)
         t_buffer = float(new["_run"].sim.observables["t_buffer_c"][-1])
-        assert make_controller(CFG, "priming-v2").t_buffer_c + 1.0 < t_buffer < 7.5
+        assert 5.25 < t_buffer < 7.0
         assert 1.0 < new["margin_at_command_c"] < t_buffer + 2.0
         assert new["t_ad_s"] <= 0.16
     mean = sum(m["t_ad_s"] for m in cold_heavy["priming-v2"]) / 3

@@ -34,13 +34,12 @@ What changes is how MAINTAIN knows where the wire is (thesis chapter 8; docs/pri
    `phase_code` tells the sub-phase (0 hold, 1 cool, 2 search, 3 load-on) and every step is logged
    as a transition.
 3. **T_buffer and K_e are derived, not tuned** (chapter 8, third point):
-       T_buffer = max(b, max|df/dσ|) · Δσ(t_cut) + noise_margin_c
-   the distance the resume point moves toward the wire before the heat is cut: Δσ(t) is the fastest
-   load change to survive (a raised cosine of load_step_mpa over load_step_s) and t_cut the period
-   after this controller's own CUSUM flags it (computed from cusum_drift_c/cusum_alarm_fall_c, so a
-   less sensitive detector gets a wider buffer). The resume point is the hottest u = T − bσ the
-   wire reached (return-point memory), so the buffer is counted from the hottest point of the
-   search, not from the peak record, and it moves by the Clausius–Clapeyron b. K_e follows from the
+       T_buffer = max|df/dσ| · Δσ(t_cut) + noise_margin_c
+   the distance the peak moves toward the wire before the heat is cut: Δσ(t) is the fastest load
+   change to survive (a raised cosine of load_step_mpa over load_step_s) and t_cut the period after
+   this controller's own CUSUM flags it (computed from cusum_drift_c/cusum_alarm_fall_c, so a
+   less sensitive detector gets a wider buffer). It is counted from the peak record; the wire's
+   resume point (the hottest u = T − bσ it reached) lies 0-3 °C above that. K_e follows from the
    inner loop's closed-loop pole `inner_pole` (0 = deadbeat); the actuation ramp's power is checked
    against P_max.
 4. **V_s is fed forward** as in every smad controller (dc = R·P/V_s² with the latest measured V_s,
@@ -112,16 +111,11 @@ class PrimingV2Controller(PrimingController):
         inv = self.inverse
         lo, hi = self.stress_lo_mpa, self.stress_hi_mpa
         steps = 40
-        peak_slope_c_mpa = max(
+        slope_c_mpa = max(
             (inv.t_peak_c(lo + (i + 1) * (hi - lo) / steps) - inv.t_peak_c(lo + i * (hi - lo) / steps))
             / ((hi - lo) / steps) for i in range(steps)
         )
-        # What a load going off must not reach is the wire's resume point, the hottest u = T − bσ it
-        # has been at (return-point memory on both the minor-loop and the play plant), and that moves
-        # by the Clausius–Clapeyron b per MPa; the R peak of a fresh wire moves by df/dσ, a little less.
-        slope_c_mpa = max(peak_slope_c_mpa, self.model.b_c_per_mpa)
-        self.peak_slope_c_mpa = peak_slope_c_mpa
-        self.resume_slope_c_mpa = slope_c_mpa
+        self.peak_slope_c_mpa = slope_c_mpa
         self.drift_c = self.cusum_drift_c
         self.detect_periods = self._detection_periods(self.drift_c)
         self.t_buffer_c = self.t_buffer_nominal_c = self._buffer_c(self.drift_c)
@@ -142,8 +136,8 @@ class PrimingV2Controller(PrimingController):
         b = (1.0 - a) / m.conductance_w_c
         self.gain_t = a + 1.0 - 2.0 * p                 # °C per °C of innovation
         self.gain_p_w = (1.0 - p) ** 2 / b              # W per °C of innovation
-        self.derived = {"t_buffer_c": self.t_buffer_c, "k_e": self.k_e, "peak_slope_c_mpa": peak_slope_c_mpa,
-                        "resume_slope_c_mpa": slope_c_mpa, "detect_periods": self.detect_periods,
+        self.derived = {"t_buffer_c": self.t_buffer_c, "k_e": self.k_e, "peak_slope_c_mpa": slope_c_mpa,
+                        "detect_periods": self.detect_periods,
                         "observer_gain_t": self.gain_t, "observer_gain_p_w_c": self.gain_p_w,
                         "actuation_ramp_power_w": ramp_w}
 
@@ -151,7 +145,7 @@ class PrimingV2Controller(PrimingController):
         """T_buffer for a CUSUM drift: the heat goes off the period after the alarm; by then the
         peak has come this much closer."""
         periods = self._detection_periods(drift_c)
-        return self.resume_slope_c_mpa * self._load_moved_mpa((periods + 1) * self.dt_s) + self.noise_margin_c
+        return self.peak_slope_c_mpa * self._load_moved_mpa((periods + 1) * self.dt_s) + self.noise_margin_c
 
     def _drift_for_hold_c(self) -> float:
         """The CUSUM drift at this hold: at least cusum_drift_c, and what a convection change of
@@ -200,7 +194,6 @@ class PrimingV2Controller(PrimingController):
         self.quiet_periods = 0
         self.phase_since_k = 0
         self.reprimes = 0
-        self.top_offset_c = 0.0          # hottest point reached at trg.R above the peak record (°C)
         self.hold_records = 0            # thermometer readings since the last anchoring
         self._own_correction_c = self._prev_correction_c = 0.0   # what the observer moved T̃ by
         self._own_correction_w = 0.0     # ... and P_d by, this period
@@ -237,14 +230,12 @@ class PrimingV2Controller(PrimingController):
 
     def _enter_maintain(self, k: int, transitions: list[Transition]) -> None:
         self._loops_paused = False
-        top_c = self.t_top_max_c
         super()._enter_maintain(k, transitions)
-        # The buffer is counted from the hottest point the search reached (the top of the trg.R
-        # period's ON window, in the estimator's own scale), not from the peak record: that is where
-        # the wire would resume transforming. The peak record lies 0-3 °C below it (the ramp goes on
-        # for the period the detector needs), so counting from the peak held the wire that much
-        # further off, at random: t_AD and SV both grow with the distance (docs/priming-v2.md).
-        self.top_offset_c = max(0.0, top_c - self.t_peak_c) if math.isfinite(top_c) else 0.0
+        # The buffer is counted from the peak record, not from the hottest point the search reached
+        # (0-3 °C above it, where the wire would resume transforming): counting from the hottest
+        # point brought SV and t_AD down, but a wire in 9 segments with clamps 40 °C below ambient
+        # then transformed in 12 of 72 trials of tuning seed 6 (docs/priming-v2.md, "Out of
+        # sample"): the lumped estimate's hottest point is not the hottest segment's.
         self._anchor()
 
     def _anchor(self) -> None:
@@ -261,9 +252,8 @@ class PrimingV2Controller(PrimingController):
         self.t_ref_c = self._hold_c()
 
     def _hold_c(self) -> float:
-        """T_ref of the hold: T_buffer below the resume point (the peak found, plus how far the search
-        went past it; moved with σ̂ by a load going on)."""
-        return self.t_peak_c + self.top_offset_c - self.t_buffer_c
+        """T_ref of the hold: T_buffer below the peak found (moved with σ̂ by a load going on)."""
+        return self.t_peak_c - self.t_buffer_c
 
     def _outer(self, k: int, transitions: list[Transition]) -> None:
         if self.state is _MAINTAIN:

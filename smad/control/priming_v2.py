@@ -28,8 +28,8 @@ What changes is how MAINTAIN knows where the wire is (thesis chapter 8; docs/pri
    at the new stress. A load going on (LOAD_ON) is the opposite case: more stress raises the
    transformation (Clausius–Clapeyron), so cooling would let the wire re-form martensite. The
    heat is kept: what the observer did about the rise is undone, σ̂ follows the thermometer at its
-   frozen-branch slope ((∂R/∂σ)/(∂R/∂T)) while the load moves, the hold moves up with σ̂ along the
-   model's f, and the wire is held there without a new search (primed at the lighter load, it is
+   frozen-branch slope ((∂R/∂σ)/(∂R/∂T)) while the load moves, the hold moves up with σ̂ by b (so
+   u = T − bσ stays where it was), and the wire is held there without a new search (primed at the lighter load, it is
    already past the heavier load's peak fraction). The state stays MAINTAIN; the observable
    `phase_code` tells the sub-phase (0 hold, 1 cool, 2 search, 3 load-on) and every step is logged
    as a transition.
@@ -38,8 +38,10 @@ What changes is how MAINTAIN knows where the wire is (thesis chapter 8; docs/pri
    the distance the peak moves toward the wire before the heat is cut: Δσ(t) is the fastest load
    change to survive (a raised cosine of load_step_mpa over load_step_s) and t_cut the period after
    this controller's own CUSUM flags it (computed from cusum_drift_c/cusum_alarm_fall_c, so a
-   less sensitive detector gets a wider buffer). K_e follows from the inner loop's closed-loop pole
-   `inner_pole` (0 = deadbeat); the actuation ramp's power is checked against P_max.
+   less sensitive detector gets a wider buffer). It is counted from the peak record; the wire's
+   resume point (the hottest u = T − bσ it reached) lies 0-3 °C above that. K_e follows from the
+   inner loop's closed-loop pole `inner_pole` (0 = deadbeat); the actuation ramp's power is checked
+   against P_max.
 4. **V_s is fed forward** as in every smad controller (dc = R·P/V_s² with the latest measured V_s,
    6.4; the estimator's power is the period's V_s²/R), so a sag is a known input; what the supply
    model still gets wrong ends up in P_d.
@@ -229,6 +231,11 @@ class PrimingV2Controller(PrimingController):
     def _enter_maintain(self, k: int, transitions: list[Transition]) -> None:
         self._loops_paused = False
         super()._enter_maintain(k, transitions)
+        # The buffer is counted from the peak record, not from the hottest point the search reached
+        # (0-3 °C above it, where the wire would resume transforming): counting from the hottest
+        # point brought SV and t_AD down, but a wire in 9 segments with clamps 40 °C below ambient
+        # then transformed in 12 of 72 trials of tuning seed 6 (docs/priming-v2.md, "Out of
+        # sample"): the lumped estimate's hottest point is not the hottest segment's.
         self._anchor()
 
     def _anchor(self) -> None:
@@ -242,7 +249,11 @@ class PrimingV2Controller(PrimingController):
         # the detector's drift and the buffer it implies, for this hold's distance from ambient
         self.drift_c = self._drift_for_hold_c()
         self.t_buffer_c = self._buffer_c(self.drift_c)
-        self.t_ref_c = self.t_peak_c - self.t_buffer_c
+        self.t_ref_c = self._hold_c()
+
+    def _hold_c(self) -> float:
+        """T_ref of the hold: T_buffer below the peak found (moved with σ̂ by a load going on)."""
+        return self.t_peak_c - self.t_buffer_c
 
     def _outer(self, k: int, transitions: list[Transition]) -> None:
         if self.state is _MAINTAIN:
@@ -265,7 +276,7 @@ class PrimingV2Controller(PrimingController):
                 return
             if change > 0:
                 self._start_load_on(k, transitions)
-            self.t_ref_c = self.t_peak_c - self.t_buffer_c
+            self.t_ref_c = self._hold_c()
         elif self.phase == LOAD_ON:
             self._load_on(k, transitions)
         else:  # COOL: wait at the measuring duty until the load has settled
@@ -397,7 +408,7 @@ class PrimingV2Controller(PrimingController):
         quiet = abs(moved_c) < self.drift_c                       # False on NaN
         self.quiet_periods = self.quiet_periods + 1 if quiet else 0
         waited_s = (k - self.phase_since_k) * self.dt_s
-        self.t_ref_c = self.t_peak_c - self.t_buffer_c
+        self.t_ref_c = self._hold_c()
         if waited_s >= self.cool_max_s or (waited_s >= self.cool_min_s and self.quiet_periods >= self.settle_periods):
             # Not searched again: the wire primed at the lighter load has already transformed past
             # the heavier load's peak fraction, so finding the new R peak would transform it further.
@@ -415,7 +426,7 @@ class PrimingV2Controller(PrimingController):
         moved_c = t_r - on_c - self._load_on_ref_c
         self._set_stress(self.stress_est_mpa + moved_c / self._temp_per_mpa())
         self.innovation_c = self._load_on_ref_c
-        self.t_ref_c = self.t_peak_c - self.t_buffer_c
+        self.t_ref_c = self._hold_c()
         return moved_c
 
     def _temp_per_mpa(self) -> float:
@@ -426,12 +437,11 @@ class PrimingV2Controller(PrimingController):
         # not clipped to the design range: the thermometer needs the stress its reading implies (the
         # anchor's σ̂ carries the detected peak's offset), and LOAD_ON's bookkeeping assumes σ̂ moved
         new = max(stress_mpa, 0.0)
-        # Moved along the model's f (6.6) from the detected peak. The transformation itself moves by
-        # the Clausius–Clapeyron b (≈ 0.19 °C/MPa against df/dσ ≈ 0.17), so the hold ends ≈ 3 °C
-        # lower in u = T − bσ than before a 176 MPa rise: the margin for σ̂ read ~10-20 MPa high
-        # (martensite re-formed during the detection raises R as stress does).
-        inv = self.inverse
-        self.t_peak_c += inv.t_peak_c(new) - inv.t_peak_c(self.stress_est_mpa)
+        # Moved along the Clausius–Clapeyron b: the held wire's fraction follows u = T − bσ on both
+        # branches, so keeping u is what keeps it from re-forming martensite. (Along the model's f,
+        # ≈ 0.17 °C/MPa, the hold ended ≈ 3 °C lower in u after a 176 MPa rise; the wire re-formed
+        # ~0.01 more of ξ and was held further from its resume point: tuning seed 6, C/l2h.)
+        self.t_peak_c += self.model.b_c_per_mpa * (new - self.stress_est_mpa)
         self.stress_est_mpa = new
 
     def _open_loop_duty(self) -> float | None:

@@ -16,6 +16,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import uniform_filter1d
 from scipy.optimize import least_squares
 
 from smad.identify.branches import mean_xi
@@ -23,7 +24,7 @@ from smad.identify.store import ResistanceTrial, group_sets
 from smad.identify.thermal import PhaseAStack, ThermalModel
 from smad.identify.wander import Wander, identify_wander
 
-REALISATIONS = 24          # wander paths per trial
+REALISATIONS = 96          # wander paths per trial (24 observed holds, four draws each)
 WANDER_SEED = 20261218     # fixed: the fit is a deterministic function of the data
 # pure-phase holds for the wander fit: the hold's u this far outside the heating branch's 0.5 %/99.5 % points
 PURE_MARGIN_C = 25.0
@@ -94,13 +95,17 @@ def holds_of(trials: Sequence[ResistanceTrial], thermal: ThermalModel, h_w_m2c: 
 
 def observed_wander(holds: Holds, martensite: np.ndarray, min_rise_c: float = 20.0) -> tuple[Wander, np.ndarray]:
     """The wander seen in the holds in pure martensite (mask): its parametric fit and the observed
-    paths of y themselves, (holds, periods), from 4 wire time constants into the hold (after any preheat) on.
+    paths themselves, (holds, periods), from 4 wire time constants into the hold (after any preheat) on.
 
     Per set a line R(T̂) through the steady means of those holds gives dR/dT (martensite is linear
-    in T at fixed σ); y = −(R − line(T̂)) / (dR/dT (T̂ − T_amb)), smoothed over 3 periods against
-    the measurement's white noise (the wander's time scales are ~1.5 s). Before 4 τ_w each path
-    holds its first value. Austenite is not used: its dR/dT (~0.8 mΩ/°C) is too small for the
-    steady means to give it, the wander of each mean being ~3 mΩ."""
+    in T at fixed σ); each path is the wire's relative deviation from the estimate,
+    w = (T − T̂) / (T̂ − T_amb) = (R − line(T̂)) / (dR/dT (T̂ − T_amb)), positive where the wire is
+    hotter than T̂, smoothed over 3 periods against the measurement's white noise (the wander's
+    time scales are ~1.5 s). w is taken as measured, not linearised: a drop of h heats the wire
+    by more than the same rise of h cools it (T − T_amb ∝ 1/h), and the fraction follows the
+    hottest (heating) or coldest (cooling) excursion, so that asymmetry moves c and the shift.
+    Before 4 τ_w each path holds its first value. Austenite is not used: its dR/dT (~0.8 mΩ/°C)
+    is too small for the steady means to give it, the wander of each mean being ~3 mΩ."""
     first = min(holds.steady_from, holds.hold_from + round(4.0 * holds.wire_tau_s / holds.period_s))
     t_ss = holds.steady_mean(holds.on_mid_c)
     r_ss = holds.steady_mean(holds.resistance_ohm)
@@ -120,16 +125,36 @@ def observed_wander(holds: Holds, martensite: np.ndarray, min_rise_c: float = 20
             rise = holds.on_mid_c[i] - holds.tamb_c[i]
             if not np.all(np.isfinite(r[first:])) or np.nanmin(rise[first:]) < min_rise_c:
                 continue
-            y = -(r - np.polyval(coef, holds.on_mid_c[i])) / (slope * rise)
-            y = np.convolve(y[first:], np.ones(3) / 3.0, mode="same")
-            paths.append(np.concatenate([np.full(first, y[0]), y]))
+            w = (r - np.polyval(coef, holds.on_mid_c[i])) / (slope * rise)
+            w = uniform_filter1d(w[first:], 3, mode="nearest")
+            paths.append(np.concatenate([np.full(first, w[0]), w]))
             rises.append(float(np.mean(rise[holds.steady_from:])))
-            settled.append(paths[-1][holds.settled_from:] - np.mean(paths[-1][holds.settled_from:]))
+            # the OU fit is of h's fluctuation x seen through the wire's lag: y = 1/(1 + w) − 1
+            y = 1.0 / (1.0 + paths[-1][holds.settled_from:]) - 1.0
+            settled.append(y - np.mean(y))
     if not paths:
         raise ValueError("no hold in pure martensite to see the temperature wander in: the plan needs low duties "
                          "(the wire at least 20 C above ambient, well below the transformation; four at a stress)")
     order = np.argsort(rises)[::-1]          # the hottest first: the nearest to the transformation's rise
-    return identify_wander(settled, holds.period_s, holds.wire_tau_s), np.stack(paths)[order]
+    return identify_wander(settled, holds.period_s, holds.wire_tau_s), _augmented(np.stack(paths)[order], first)
+
+
+def _augmented(paths: np.ndarray, first: int) -> np.ndarray:
+    """Four draws per observed path: itself, its mirror in h (y → −y, y = 1/(1 + w) − 1 being h's
+    fluctuation through the wire's lag), and both reversed in time after `first`.
+
+    A hold's fraction is set by its one hottest (or coldest) excursion, so a prediction from a few
+    dozen paths carries their sampling noise (~1 C in c on the thesis plan, whichever of two equally
+    likely signs the paths had). Both copies are draws of the same process if h's fluctuation is
+    symmetric and stationary (a stationary Gaussian process is also reversible in time)."""
+    y = 1.0 / (1.0 + paths) - 1.0
+    mirror = 1.0 / (1.0 - y) - 1.0
+    out = np.empty((4 * len(paths), paths.shape[1]))
+    out[0::4], out[1::4] = paths, mirror
+    for k, src in ((2, paths), (3, mirror)):
+        rev = src[:, first:][:, ::-1]
+        out[k::4] = np.concatenate([np.repeat(rev[:, :1], first, axis=1), rev], axis=1)
+    return out
 
 
 BLOCK_PERIODS = 5           # madill-wang paths: each 0.2 s block's hottest ON end, then its coldest period end
@@ -156,8 +181,10 @@ class PathModel:
     @classmethod
     def build(cls, holds: Holds, wander: Wander, observed: np.ndarray | None = None,
               realisations: int = REALISATIONS) -> PathModel:
-        """observed: paths of y seen in pure-phase holds (observed_wander), used as the draws of
-        every trial (the `realisations` with the largest rise); None: draws of the fitted `wander`."""
+        """observed: paths of the relative deviation w = (T − T̂)/(T̂ − T_amb) seen in pure-phase
+        holds (observed_wander), used as the draws of every trial (the `realisations` with the
+        largest rise); None: draws of the fitted `wander` (h's fluctuation x through the wire's lag,
+        y), as w = 1/(1 + y) − 1 (T − T_amb ∝ 1/h)."""
         k = realisations if wander.relative_std > 0.0 else 0
         if observed is not None:
             observed = observed[:realisations]
@@ -169,9 +196,13 @@ class PathModel:
         for i in range(len(holds.stress_mpa)):
             peak, trough, amb = holds.on_end_c[i], holds.end_c[i], holds.tamb_c[i]
             if k:
-                y = observed if observed is not None else wander.realisations(k, n, holds.period_s, WANDER_SEED + i)
-                tpk = peak + (peak - amb) * y
-                ttr = trough + (trough - amb) * y
+                if observed is not None:
+                    w = observed
+                else:
+                    y = wander.realisations(k, n, holds.period_s, WANDER_SEED + i)
+                    w = 1.0 / (1.0 + y) - 1.0
+                tpk = peak + (peak - amb) * w
+                ttr = trough + (trough - amb) * w
             else:
                 tpk, ttr = peak[None, :], trough[None, :]
             runmax.append(np.maximum.accumulate(tpk, axis=1)[:, holds.steady_from:])

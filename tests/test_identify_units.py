@@ -14,6 +14,7 @@ from smad.emulation.scenario import Scenario
 from smad.identify.bridge import a4_resistance, fit_bridge
 from smad.identify.calibration import read_calibration, update_calibration
 from smad.identify.convection import ConvectionSettings, six_point
+from smad.identify.holds import Holds, PathModel, observed_wander
 from smad.identify.model import model_hash, write_overlay
 from smad.identify.phase import fit_phase, xi_heating
 from smad.identify.plans import ResistancePlan, thesis_duties
@@ -21,6 +22,7 @@ from smad.identify.resistance_fit import fit_resistance
 from smad.identify.steady import SteadyPoints, smooth_curve
 from smad.identify.store import BridgeTrial
 from smad.identify.thermal import ThermalModel
+from smad.identify.wander import identify_wander
 from smad.processing.processor import DataProcessor
 
 
@@ -248,3 +250,57 @@ def test_trials_can_come_from_a_daemon_recording(cfg: dict, tmp_path) -> None:
     assert trial.on_periods == 50 and len(trial.columns["t_s"]) == 125
     np.testing.assert_allclose(trial.phase_a("resistance_ohm"), [r.resistance_ohm for r in records[25:75]])
     assert np.all(trial.phase_a("duty_cmd") == 0.2) and trial.columns["duty_cmd"][50] == 0.0
+
+
+def _martensite_holds(w: np.ndarray, rise_c: np.ndarray, slope_ohm_c: float = 0.00614) -> Holds:
+    """Holds of one stress set in pure martensite whose wire sits w (relative) above the estimate."""
+    k, n = w.shape
+    tamb = np.full((k, n), -30.0)
+    t_hat = tamb + rise_c[:, None]
+    r = 5.0 + slope_ohm_c * (t_hat + rise_c[:, None] * w)      # R follows the true T
+    return Holds(
+        set_index=np.zeros(k, dtype=int), stress_mpa=np.full(k, 89.0), duty=np.linspace(0.03, 0.1, k),
+        on_end_c=t_hat + 1.0, end_c=t_hat, on_mid_c=t_hat, tamb_c=tamb, resistance_ohm=r,
+        displacement_mm=np.zeros((k, n)), steady_from=n - 250, hold_from=0, settled_from=300,
+        period_s=0.04, wire_tau_s=1.45,
+    )
+
+
+def test_observed_wander_is_the_deviation_of_the_wire_from_the_estimate() -> None:
+    # a wire hotter than T_hat reads a higher R: the path is + where the wire is hotter, with its amplitude,
+    # whatever the rise (w is relative), and each hold gives four draws (itself, mirrored in h, reversed)
+    n = 1500
+    t = np.arange(n) * 0.04
+    rise = np.array([25.0, 40.0, 55.0, 70.0, 85.0])
+    w = 0.03 * np.sin(2.0 * np.pi * t / 7.0 + np.arange(5)[:, None])
+    w += 0.01 * np.sin(2.0 * np.pi * t / 3.1 + 2.0 * np.arange(5)[:, None])
+    holds = _martensite_holds(w, rise)
+    wander, paths = observed_wander(holds, np.ones(5, dtype=bool))
+    assert paths.shape == (20, n)
+    first = round(4.0 * 1.45 / 0.04)
+    hottest = paths[0]                       # the hold with the largest rise comes first
+    # (up to the offset of the martensite line, which is fitted through the holds' own steady means)
+    gain, offset = np.polyfit(w[4, first:], hottest[first:], 1)
+    assert gain == pytest.approx(1.0, abs=0.02) and abs(offset) < 0.005
+    # the mirror in h: y = 1/(1 + w) - 1 -> -y, so a hot excursion becomes a slightly smaller cold one
+    y = 1.0 / (1.0 + hottest) - 1.0
+    np.testing.assert_allclose(paths[1], 1.0 / (1.0 - y) - 1.0)
+    assert np.max(hottest) > -np.min(paths[1][first:]) > 0.0
+    np.testing.assert_allclose(paths[2][first:], hottest[first:][::-1])
+    assert wander.relative_std > 0.0
+
+
+def test_a_hotter_wander_transforms_more_on_heating_and_less_on_cooling() -> None:
+    n = 1500
+    rise = np.full(5, 120.0)
+    holds = _martensite_holds(np.zeros((5, n)), rise)
+    wander = identify_wander([np.sin(np.arange(800) / 30.0) * 0.02] * 4, 0.04, 1.45)
+    rows = np.arange(5)
+    off = np.full(5, 30.0)
+    xi = {}
+    for sign in (-1.0, 0.0, 1.0):
+        obs = np.full((4, n), 0.02 * sign)
+        paths = PathModel.build(holds, wander, obs, 4)
+        # the estimate peaks at 91 C at 89 MPa: u = 91 - 17.2, on the heating branch's lower shoulder
+        xi[sign] = paths.mean_xi("madill-wang", rows, 0.07268, 0.1932, 80.0, off)[0]
+    assert xi[1.0] < xi[0.0] < xi[-1.0]

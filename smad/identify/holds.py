@@ -201,8 +201,10 @@ class PathModel:
                 else:
                     y = wander.realisations(k, n, holds.period_s, WANDER_SEED + i)
                     w = 1.0 / (1.0 + y) - 1.0
-                tpk = peak + (peak - amb) * w
-                ttr = trough + (trough - amb) * w
+                # w is the deviation over the rise R saw (the ON samples'): the deviation itself moves
+                # with τ_w, so it is the same at the period's hottest and coldest instants
+                dev = (holds.on_mid_c[i] - amb) * w
+                tpk, ttr = peak + dev, trough + dev
             else:
                 tpk, ttr = peak[None, :], trough[None, :]
             runmax.append(np.maximum.accumulate(tpk, axis=1)[:, holds.steady_from:])

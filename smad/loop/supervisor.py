@@ -136,14 +136,7 @@ class Supervisor:
                 self.unmeasured_in_row = self._unmeasured_lost = 0
             if record.samples_total == 0:
                 return None
-            fault = self.signal_fault(record)
-            if fault is not None:
-                return fault
-            t_est = observables.get("t_est_c", math.nan)
-            if t_est > self.t_max:
-                return Fault("overtemperature", f"estimated wire temperature {t_est:.0f} C > {self.t_max:.0f} C",
-                             {"t_est_c": t_est})
-            return self._unintended(record, state, observables)
+            return self._measured_fault(record, state, observables)
         if health.board_failsafe:
             return Fault("board_failsafe", f"board fail-safe: {health.board_failsafe_reason}")
         if health.since_last_sample_ms > self.comm_timeout_ms:
@@ -158,6 +151,13 @@ class Supervisor:
                          {"missed_in_row": float(health.missed_in_row)})
         if record.samples_total == 0:
             return None  # no samples yet: only the silence timer above can judge this period
+        return self._measured_fault(record, state, observables)
+
+    def _measured_fault(
+        self, record: PeriodRecord, state: State, observables: Mapping[str, float]
+    ) -> Fault | None:
+        """The faults read from a period's measurement: the signals, the estimated temperature, an
+        unintended actuation."""
         fault = self.signal_fault(record)
         if fault is not None:
             return fault

@@ -114,6 +114,11 @@ def test_worst_case_bound_caps_the_power_so_the_bound_never_passes_the_limit() -
     assert burst.t_worst_c == pytest.approx(120.0)
     burst.start(100.0, since_peak_c=60.0)
     assert burst.t_worst_c == pytest.approx(100.0)
+    # a peak found above the range's top (sigma-hat above it) raises both starts: the min cannot pick f(sigma_max)
+    t_hot_peak = MODEL.peak(400.0)[0] + 20.0
+    burst.start(100.0, since_peak_c=burst.peak_start_c(t_hot_peak), t_peak_c=t_hot_peak)
+    assert burst.t_worst_c == pytest.approx(t_hot_peak + FH.start_uncertainty_c)
+    assert burst.peak_start_c(MODEL.peak(100.0)[0]) == pytest.approx(MODEL.peak(400.0)[0] + FH.start_uncertainty_c)
     burst.start(100.0, primed=False, since_peak_c=60.0)            # not primed: T~ + the margin, as before
     assert burst.t_worst_c == pytest.approx(100.0 + FH.start_uncertainty_c)
     burst.start(100.0)

@@ -469,6 +469,7 @@ class RemoteBoard:
             self._arm_new_stream(desc)
         except BaseException:
             with self._lock:
+                self._keepalive = False   # a start that failed must leave the board's silence timer alone
                 self._fire(LinkEvent.START_FAILED)
             raise
         return self.epoch_ns

@@ -193,27 +193,38 @@ class FastHeatBurst:
     def hold_temp_c(self, stress_mpa: float) -> float:
         return done_temp_c(self.model, stress_mpa, self.complete_fraction) + self.hold_margin_c
 
-    def start_bound_c(self, t_est_c: float, primed: bool = True) -> float:
+    def start_bound_c(self, t_est_c: float, primed: bool = True, t_peak_c: float = math.nan) -> float:
         """T_w at the command. A primed wire is held at or below its resistance peak (priming re-finds the
         peak when it goes past), so no hotter than f(σ_max): that rests on R and the stress range, not on
-        h; T̃ counts only if it reads hotter. A wire not primed (a cold start, a two-way wire re-actuated
+        h; T̃, or `t_peak_c` (the model's temperature at the peak last found: above f(σ_max) when σ̂ is
+        above the range), counts if hotter. A wire not primed (a cold start, a two-way wire re-actuated
         mid-return) starts from T̃: that start still rests on the model's h (docs/fast-heating.md)."""
-        return (max(t_est_c, self.peak_bound_c) if primed else t_est_c) + self.start_uncertainty_c
+        if not primed:
+            return t_est_c + self.start_uncertainty_c
+        return max(t_est_c, self.peak_floor_c(t_peak_c)) + self.start_uncertainty_c
 
-    def start(self, t_est_c: float, primed: bool = True, since_peak_c: float = math.inf) -> None:
+    def peak_floor_c(self, t_peak_c: float) -> float:
+        """The hottest a wire at its resistance peak can be: f(σ_max), or the peak's own model
+        temperature if that is hotter."""
+        return max(self.peak_bound_c, t_peak_c) if math.isfinite(t_peak_c) else self.peak_bound_c
+
+    def start(
+        self, t_est_c: float, primed: bool = True, since_peak_c: float = math.inf, t_peak_c: float = math.nan
+    ) -> None:
         """`since_peak_c`: the same worst-case lumped model run from the last resistance peak (at f(σ_max) +
         the margin) with every period's power since: also an upper bound on the wire, lower than f(σ_max)
         for a light wire held cool. T_w takes the lower of the two, never below T̃."""
         self.reset()
         self.active = True
-        bound = self.start_bound_c(t_est_c, primed)
+        bound = self.start_bound_c(t_est_c, primed, t_peak_c)
         if primed:
             bound = max(t_est_c, min(bound, since_peak_c))
         self.t_worst_c = bound
 
-    def peak_start_c(self) -> float:
-        """T_w at a resistance peak just passed: the wire is at f(σ) ≤ f(σ_max)."""
-        return self.peak_bound_c + self.start_uncertainty_c
+    def peak_start_c(self, t_peak_c: float = math.nan) -> float:
+        """T_w at a resistance peak just passed: the wire is at f(σ) ≤ f(σ_max), or at the peak's model
+        temperature `t_peak_c` if that is hotter."""
+        return self.peak_floor_c(t_peak_c) + self.start_uncertainty_c
 
     def propagate_c(self, t_c: float, power_w: float, tamb_c: float) -> float:
         """One period of the worst-case lumped model (the floor convection, no latent heat)."""
@@ -317,7 +328,7 @@ class FastHeatController(PrimingV2Controller):
             super()._command(command, k, transitions)
         # P_d was learned on the martensite branch near the peak; it says nothing at 200 °C
         self.inner.disturbance_w = 0.0
-        self.burst.start(self.inner.temp_c, primed=anchored, since_peak_c=self._since_peak_c)
+        self.burst.start(self.inner.temp_c, primed=anchored, since_peak_c=self._since_peak_c, t_peak_c=self.t_peak_c)
         self._burst_primed = anchored
         self.act_phase = ACT_BURST
         self.burst_detector.arm()
@@ -328,7 +339,7 @@ class FastHeatController(PrimingV2Controller):
     # ------------------------------------------------------------------ ACTUATE
     def _enter_maintain(self, k: int, transitions: list[Transition]) -> None:
         super()._enter_maintain(k, transitions)
-        self._since_peak_c = self.burst.peak_start_c()
+        self._since_peak_c = self.burst.peak_start_c(self.t_peak_c)
 
     def _measure(self, record: PeriodRecord) -> None:
         lost = 0 if self.last_period_index is None else max(0, record.period_index - self.last_period_index - 1)

@@ -135,7 +135,8 @@ def design_markdown(cfg: Mapping[str, Any]) -> str:
         f"complete_fraction = {frac:g} (ξ_M = {1.0 - frac:.2f} left), hold margin {burst.hold_margin_c:g} °C, "
         f"σ̂ uncertainty Δσ = {burst.stress_uncertainty_mpa:g} MPa, over-current {burst.power_w:g} W; "
         "worst-case bound: h ≥ "
-        f"{burst.conductance_floor_w_c / model.conductance_w_c:g} × hA, start T̃ + {burst.start_uncertainty_c:g} °C, "
+        f"{burst.conductance_floor_w_c / model.conductance_w_c:g} × hA, start max(T̃, min(f(σ_max) + "
+        f"{burst.start_uncertainty_c:g} °C, T_w,peak)) primed, T̃ + {burst.start_uncertainty_c:g} °C otherwise, "
         f"limit {burst.temp_limit_c:g} °C "
         f"(= wire_temp_max_c − limit_margin_c).\n",
         "| σ [MPa] | T_peak [°C] | R_peak [Ω] | T_done [°C] | R(T_done) [Ω] | R_min [Ω] at T [°C] "

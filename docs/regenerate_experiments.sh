@@ -3,8 +3,8 @@
 # 1. the thesis's 350-trial evaluation (A: 5 T_amb x 3 sigma x 10 trials, B: 30, C: 20) for every
 #    registered controller on the same seeds, plus the Fig. 7.30 zero-shift experiment;
 # 2. what each of smad's three fixes buys: `priming` with one fix reverted at a time (200 trials each).
-# Figures and CSV go to runs/thesis*. 1950 trials: 27 min wall measured with --jobs 2 on the shared
-# 2-core development VM (load ~9). tests/test_docs_numbers.py checks that README.md quotes this run.
+# Figures and CSV go to runs/thesis*. 1950 trials: 1 min 24 s wall with --jobs 2 on the quiet 2-core
+# development VM (20-27 min when it was shared at load ~9). tests/test_docs_numbers.py checks that README.md quotes this run.
 # SEED is a report seed: no setting was chosen on it. Seed 0 is where priming-v2's detector settings
 # were chosen and seed 2 where T_buffer = 9 C was (docs/plant-hysteresis.md), so neither is used here.
 # Usage: docs/regenerate_experiments.sh [extra smad args, e.g. --jobs 4]

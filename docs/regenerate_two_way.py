@@ -1,6 +1,6 @@
 """Run the pair's cycle campaign behind docs/two-way.md's tables and print them (markdown).
 
-    .venv/bin/python docs/regenerate_two_way.py [--out runs/two-way]      # about 10 min on 2 cores
+    nice -n 19 .venv/bin/python docs/regenerate_two_way.py [--out runs/two-way]   # about 15 min on 2 cores
 
 Every run is `smad sim cycle` (smad.experiments.cycle) on config/pair.yaml, on the report seeds
 (cycle.REPORT_SEEDS; the tuning seeds cycle.TUNING_SEEDS are never used here). Each run's summary (with
@@ -58,6 +58,21 @@ def over(summaries: Sequence[dict[str, Any]], key: str) -> str:
     return f"{int((v > UNINTENDED_LIMIT_PCT).sum())}/{len(v)} (max {v.max():.1f})"
 
 
+def primed(summaries: Sequence[dict[str, Any]]) -> str:
+    """Motion while primed: the windows without an external load change (the goal's count), then those
+    with one apart: the joint's excursion there (the load's doing) and the wires' own transformation."""
+    rows = [t for s in summaries for t in s["toggles"][1:] if math.isfinite(t["unintended_primed_pct"])]
+    plain = np.array([t["unintended_primed_pct"] for t in rows if not t["load_change"]], dtype=float)
+    text = "– (0)" if not len(plain) else \
+        f"{int((plain > UNINTENDED_LIMIT_PCT).sum())}/{len(plain)} (max {plain.max():.1f})"
+    load = [t for t in rows if t["load_change"]]
+    if load:
+        joint = max(t["unintended_primed_pct"] for t in load)
+        wires = max(t["wire_xi_change_pct"] for t in load)
+        text += f"; at the load change {len(load)} more (joint max {joint:.1f}, wires' Δξ max {wires:.1f} %)"
+    return text
+
+
 def line(label: str, cond: str, summaries: Sequence[dict[str, Any]]) -> str:
     full = sum(s["full_strokes"] for s in summaries)
     asked = sum(s["toggles_requested"] for s in summaries)
@@ -65,7 +80,7 @@ def line(label: str, cond: str, summaries: Sequence[dict[str, Any]]) -> str:
     return (f"| {label} | {cond} | {full}/{asked} | {side(summaries, 1)} | {side(summaries, 2)} "
             f"| {cell(summaries, 'stroke_time_s')} | {cell(summaries, 'return_delay_s', toggles_from=1)} "
             f"| {cell(summaries, 'peak_temp_c', 0)} | {cell(summaries, 'energy_j', 1)} "
-            f"| {over(summaries, 'unintended_pct')} | {over(summaries, 'unintended_primed_pct')} | {trips} |")
+            f"| {over(summaries, 'unintended_pct')} | {primed(summaries)} | {trips} |")
 
 
 HEAD = ("| controller | cond. | full / asked | delay to A s | delay to B s | stroke time s | return delay s "
@@ -98,8 +113,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     for ctl in CONTROLLERS:
         extra.append((f"every 10 s: {ctl}", "A", [CycleSpec(controller=ctl, every_s=10.0, seed=s) for s in seeds]))
     for cond in CONDITIONS:
-        extra.append(("two-way, every 5 s for 300 s", cond,
-                      [CycleSpec(condition=cond, every_s=5.0, minute_s=300.0, seed=s) for s in seeds]))
+        extra.append(("two-way, every 5 s for 600 s", cond,
+                      [CycleSpec(condition=cond, every_s=5.0, minute_s=600.0, seed=s) for s in seeds]))
     for label, cond, specs in extra:
         name = label.replace(" ", "_").replace("`", "").replace(",", "").replace(":", "") + f"-{cond}"
         print(line(label, cond, rows_of(name, specs, out)), flush=True)

@@ -53,6 +53,10 @@ ACT_PHASE_NAMES = {ACT_BURST: "burst", ACT_HOLD: "hold", ACT_PRECOOL: "precool",
 THRESHOLD_GAP_MIN_OHM = 0.01
 # R above its lowest value in the burst by this much: the minimum is behind (5x the record noise)
 TURN_UP_OHM = 0.002
+# Once the bound binds, the burst goes on at the power that keeps T_w at the limit (h_w A (T_lim - T_amb),
+# ~4.5 W) for at most this long, so R, not the bound, says when the transformation is over (a light wire
+# in a cold chamber reaches the bound with 4-11 % of it to go: docs/fast-heating.md)
+BOUND_CAPPED_MAX_S = 1.0
 
 
 # ---------------------------------------------------------------- the threshold (pure model functions)
@@ -189,6 +193,7 @@ class FastHeatBurst:
         self.t_worst_c = math.nan
         self.energy_j = 0.0
         self.periods = 0
+        self.capped_periods = 0      # periods run at the bound's capped power (0: the bound has not bound)
 
     def hold_temp_c(self, stress_mpa: float) -> float:
         return done_temp_c(self.model, stress_mpa, self.complete_fraction) + self.hold_margin_c
@@ -374,13 +379,25 @@ class FastHeatController(PrimingV2Controller):
         if not burst.armed and self.burst_detector.update(self.r_ohm, self.t_on_c):
             self._anchor_on_burst_peak(k, transitions)
         if burst.crossed(self.r_ohm):
-            self._reanchor_on_branch()
+            self._reanchor_at_threshold()
             self._end_burst(k, transitions, "threshold: R_sma below R_thr, M->A complete")
             return
         if burst.turned_up(self.r_ohm):
             self._end_burst(k, transitions, "R_sma turned up past the branch minimum before R_thr: M->A complete")
             return
         if burst.power_cap_w(self.tamb_c) < burst.power_w:
+            # the bound binds: the power is capped at what keeps T_w at the limit (safe for any power below the
+            # cap: T_true <= T_w <= T_lim as before) and the burst goes on, so R's own signatures (threshold,
+            # turn-up) end it; only if they do not come within BOUND_CAPPED_MAX_S does the bound end it
+            if burst.capped_periods == 0:
+                transitions.append(self._transition_at(
+                    k, self.last_t_s + self.dt_s, self.state, "burst: worst-case bound reached, power capped there",
+                    {"t_worst_c": burst.t_worst_c, "r_ohm": self.r_ohm, "burst_energy_j": burst.energy_j,
+                     "power_cap_w": burst.power_cap_w(self.tamb_c)}))
+            burst.capped_periods += 1
+            if burst.capped_periods * self.dt_s < BOUND_CAPPED_MAX_S:
+                self.t_ref_c = math.nan
+                return
             if self._burst_primed and 0.0 < self.r_ohm <= burst.r_low_ohm:
                 # a primed wire (anchored on a real peak) whose R is still falling through its transformation:
                 # R says where it is. The bound starts it at f(σ_max) whatever its stress, so it binds early on
@@ -405,6 +422,10 @@ class FastHeatController(PrimingV2Controller):
             k, self.last_t_s + self.dt_s, self.state, "burst: resistance peak passed, threshold armed",
             {"t_peak0_c": t_peak0, "r_peak_ohm": r_peak, "c_scaling": self.c_scaling,
              "stress_est_mpa": self.stress_est_mpa, "r_threshold_ohm": self.burst.threshold_ohm}))
+
+    def _reanchor_at_threshold(self) -> None:
+        """At the threshold crossing (a subclass whose wire's stress changes during the burst skips it)."""
+        self._reanchor_on_branch()
 
     def _reanchor_on_branch(self) -> None:
         """At the threshold R says where the wire is: move T̃ to the heating branch's reading."""

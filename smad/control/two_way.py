@@ -96,6 +96,16 @@ class TwoWayController(AllstonController):
                 self.stress_est_mpa = self._prime_stress_mpa
                 self.burst.arm(self.c_scaling, self.stress_est_mpa)
 
+    def _reanchor_at_threshold(self) -> None:
+        """Not in a pair: the branch's R -> T inverse is read at σ̂, the stress the wire was primed at, and a
+        pair's contracting wire is not at σ̂ by the end of its burst: it stretches its partner, which is still
+        austenite, so its stress rises ~2.5x (traced, tuning seed 101, B: 83 -> 213 MPa). R at the threshold then
+        reads ~50 °C cool (153 °C for a wire at 205 °C with ξ 0.01), the hold takes T̃ that far low and
+        converges below the reverse onset, and the held wire transforms back 10-14 % in its hold (its stroke
+        falls short of 80 %, the joint moves while primed). The open-loop T̃ is kept (it read 195 °C there).
+        The re-anchor at the bound's end stays (fast_heat.py: a burst still transforming when the bound's
+        capped time runs out, the latent-heat case it was made for)."""
+
     def _enter_maintain(self, k: int, transitions: list[Transition]) -> None:
         super()._enter_maintain(k, transitions)
         self._prime_c_scaling = self.c_scaling

@@ -19,6 +19,11 @@ Metrics per toggle (encoder = channel 1's displacement, the joint's x, + toward 
 - unintended_primed_pct: the same excursion from the first record at which both wires are primed (the
   contracted one in its hold, the released one re-primed and held below its peak) to the next request:
   the goal's "while primed". NaN when the next request comes before the pair is primed again.
+- load_change: that while-primed window overlaps condition C's load change (its start to its end plus
+  SETTLE_S). The joint then moves because the external load on it changes, not because a wire transforms;
+  such windows are counted apart (summary's load_change_*), with what the wires did in them:
+- wire_xi_change_pct: the larger of the two wires' ranges of martensite share (plant truth) over the
+  while-primed window, in % of the wire: a wire's own transformation while primed (a full stroke is ~90 %).
 """
 
 from __future__ import annotations
@@ -94,6 +99,8 @@ class ToggleMetrics:
     energy_j: float
     unintended_pct: float
     unintended_primed_pct: float   # the same excursion, counted only once both wires are primed (below)
+    load_change: bool = False      # the while-primed window overlaps condition C's load change
+    wire_xi_change_pct: float = math.nan   # either wire's largest range of ξ (truth) in that window, %
 
 
 def pair_config(spec: CycleSpec, extra_sets: Sequence[str] = ()) -> Config:
@@ -177,6 +184,7 @@ class CycleRun:
     period_s: float
     already: int = 0                       # actuate --to requests whose side was contracted already
     load_change_s: float = math.inf        # when the joint's load starts to change (condition C)
+    load_change_end_s: float = math.inf    # when it has finished changing
 
 
 def _config_key(spec: CycleSpec) -> tuple[Any, ...]:
@@ -213,8 +221,11 @@ def run_cycles(specs: Sequence[CycleSpec], extra_sets: Sequence[str] = (),
         period_s = float(res[0].t_s[1] - res[0].t_s[0])
         for j, i in enumerate(members):
             changes = cycle_scenario(cfg, specs[i]).stress_changes
+            t_change = min((c[0] for c in changes), default=math.inf)
+            ramp_s = float(cfg["plant"]["load"]["change_duration_s"])
+            t_change_end = max((c[0] + ramp_s for c in changes), default=math.inf)
             runs[i] = CycleRun(specs[i], (res[2 * j], res[2 * j + 1]), toggle_times_s(specs[i]), coords[j].issued,
-                               period_s, coords[j].already, min((c[0] for c in changes), default=math.inf))
+                               period_s, coords[j].already, t_change, t_change_end)
     return [runs[i] for i in range(len(specs))]
 
 
@@ -290,8 +301,13 @@ def toggle_metrics(run: CycleRun) -> list[ToggleMetrics]:
         motion = _unintended_pct(run, j1, t_req + stroke_time + SETTLE_S, full)
         j_primed = _primed_from(run, side, j0, j1)
         primed = _unintended_pct(run, j1, float(t[j_primed]), full) if j_primed is not None else math.nan
+        load_change, xi_change = False, math.nan
+        if j_primed is not None and j_primed < j1:
+            t_from = float(t[j_primed])
+            load_change = t_from <= run.load_change_end_s + SETTLE_S and t_next >= run.load_change_s
+            xi_change = 100.0 * max(float(np.ptp(w.truth_xi_m[j_primed:j1 + 1])) for w in (a, b))
         out.append(ToggleMetrics(i + 1, side + 1, t_req, float(t[k_issued]), stroke, delay, stroke_time, ret, peak,
-                                 energy, motion, primed))
+                                 energy, motion, primed, load_change, xi_change))
     return out
 
 
@@ -359,6 +375,13 @@ def summary(run: CycleRun) -> dict[str, Any]:
         "unintended_over_limit": sum(1 for r in rows[1:] if r.unintended_pct > UNINTENDED_LIMIT_PCT),
         "unintended_primed_pct": _stat([r.unintended_primed_pct for r in rows[1:]]),
         "unintended_primed_over_limit": sum(1 for r in rows[1:] if r.unintended_primed_pct > UNINTENDED_LIMIT_PCT),
+        # the goal's count: windows without an external load change (those are counted apart below)
+        "primed_windows": sum(1 for r in rows[1:] if math.isfinite(r.unintended_primed_pct) and not r.load_change),
+        "primed_over_limit_no_load_change": sum(1 for r in rows[1:] if not r.load_change
+                                                and r.unintended_primed_pct > UNINTENDED_LIMIT_PCT),
+        "load_change_windows": sum(1 for r in rows[1:] if r.load_change and math.isfinite(r.unintended_primed_pct)),
+        "load_change_primed_pct": _stat([r.unintended_primed_pct for r in rows[1:] if r.load_change]),
+        "load_change_wire_xi_change_pct": _stat([r.wire_xi_change_pct for r in rows[1:] if r.load_change]),
         "faults": faults,
         "supervisor_trips": len(supervisor_trips),
         "toggles": [asdict(r) for r in rows],

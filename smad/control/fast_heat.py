@@ -395,7 +395,11 @@ class FastHeatController(PrimingV2Controller):
                     {"t_worst_c": burst.t_worst_c, "r_ohm": self.r_ohm, "burst_energy_j": burst.energy_j,
                      "power_cap_w": burst.power_cap_w(self.tamb_c)}))
             burst.capped_periods += 1
-            if burst.capped_periods * self.dt_s < BOUND_CAPPED_MAX_S:
+            # only a primed burst: its T_w started at f(σ_max) + ε, tens of °C above a light wire, so the bound binds
+            # on a wire still transforming. A burst from T̃ + ε (a cold start, a wire re-actuated mid-return) has a
+            # tight start: its bound binds on a wire that is hot indeed (1 s toggles, tuning seeds 101-103: going
+            # on at the cap kept those wires hot and cut full strokes from 161 to 11 of 183)
+            if self._burst_primed and burst.capped_periods * self.dt_s < BOUND_CAPPED_MAX_S:
                 self.t_ref_c = math.nan
                 return
             if self._burst_primed and 0.0 < self.r_ohm <= burst.r_low_ohm:

@@ -198,6 +198,10 @@ def _burst_to_the_bound(monkeypatch: pytest.MonkeyPatch, plant: dict[str, object
                                "plant.latent_heat_j_kg": 0.0, **plant})
     _, sim = _run(cfg, "fast-heat", Scenario(tamb_c=40.0, stress_mpa=400.0), end_s=ACT_S + 1.5)
     end = _transition(sim, "hold: worst-case temperature bound")
+    # a primed burst goes on at the capped power once the bound binds, then the bound ends it: the truth is
+    # judged over both
+    capped = _transition(sim, "burst: worst-case bound reached, power capped")
+    assert capped.t_s < end.t_s
     t = np.asarray(sim.t_s)
     burst = (t >= ACT_S) & (t <= end.t_s)            # truth at the end of each period, to the cut
     limit = CFG.supervisor.wire_temp_max_c

@@ -169,3 +169,18 @@ def test_condition_c_moves_the_joints_load_by_the_weight_of_the_change() -> None
         boards.run_period((0.0, 0.0))
     weight_n = nominal_stress_to_mass_kg(277.0 - 101.0) * GRAVITY_M_S2
     assert math.isclose(float(boards.plant.external_load_n[0]) - base, weight_n, rel_tol=1e-3)
+
+
+def test_the_held_wire_keeps_its_stroke_in_a_cold_chamber_its_burst_not_re_anchored_at_sigma_hat() -> None:
+    # tuning seed 101, B, 5 s toggles: a contracting wire's stress rises ~2.5x during its burst (it stretches
+    # its partner), so reading R at sigma-hat at the threshold put T~ ~50 C low; the hold then converged below
+    # the reverse onset and the held wire was 8 % back to martensite at the next toggle (median; 4.7 % now)
+    spec = CycleSpec(condition="B", seed=101, every_s=5.0, minute_s=60.0)
+    run = run_cycles([spec])[0]
+    t = run.results[0].t_s
+    held_xi = []
+    for r in summary(run)["toggles"][1:]:
+        held = run.results[r["to_wire"] - 1]
+        held_xi.append(float(held.truth_xi_m[int(np.searchsorted(t, r["t_request_s"] + spec.every_s)) - 1]))
+    assert np.median(held_xi) < 0.065, held_xi
+    assert summary(run)["supervisor_trips"] == 0

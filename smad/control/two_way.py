@@ -34,6 +34,11 @@ from smad.control.priming_v2 import COOL
 
 ACTUATIONS = ("burst", "ramp")
 RETURN_WAIT_TAU = 3.0     # a released wire waits at most this many cooling time constants to finish its return
+# a search after a return whose R has not climbed (below) is handed to the ordinary detector once T̃ has risen this
+# many T_buffer: R not climbing while T̃ says the wire heats means it is still cooling through its return (under R,
+# tuning seed 101 at -30 °C: at 2 T_buffer a released wire was counted primed at ξ 0.78 and returned 17 % more
+# while primed, 5.6 % of the stroke; at 4, R 101-103: windows over 2 % 12 -> 10 of 180, the largest 5.6 -> 2.8 %)
+SEARCH_ESCAPE_BUFFERS = 4.0
 
 
 class TwoWayController(AllstonController):
@@ -160,7 +165,7 @@ class TwoWayController(AllstonController):
                     self._search_rose = True
             # the ramp has heated the wire well past where a quiet peak could hide: the peak is ahead or
             # already being passed, and the ordinary detector takes over (never a search without one)
-            if self.inner.temp_c - self._search_from_c > 2.0 * self.t_buffer_c:
+            if self.inner.temp_c - self._search_from_c > SEARCH_ESCAPE_BUFFERS * self.t_buffer_c:
                 self._search_rose = True
             if not self._search_rose:
                 self.detector = PeakDetector(self.peak_window_c[0], self.predictive, self.lookahead)

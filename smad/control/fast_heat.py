@@ -21,7 +21,9 @@ BURST  open-loop power `fast_heat.power_w` (far above what holding the wire need
        heat, and starts, for a primed wire, at the lower of its peak temperature at the top of the stress
        range and the same model run from its last peak (both + start_uncertainty_c; never below T̃):
        no start that rests on h. Each period's power is capped so that T_w
-       stays below wire_temp_max_c − limit_margin_c; the first period the cap binds ends the burst.
+       stays below wire_temp_max_c − limit_margin_c. Once the cap binds, a primed burst goes on at the
+       capped power (what keeps T_w at that limit) for up to BOUND_CAPPED_MAX_S, until R's threshold or
+       turn-up; any other burst, or one whose capped time runs out, ends there.
        T̃ (the supervisor's reading) is bounded by T_w, so the supervisor's limit cannot trip.
 HOLD   at the threshold T̃ is re-anchored on the heating branch's R→T inverse (the measured R at
        σ̂ gives the wire's temperature; latent heat makes the open-loop T̃ read tens of °C high),

@@ -58,7 +58,7 @@ from smad.sim.loop import SimResult, TrialInput, simulate_many
 PAIR_CONFIG = Path(__file__).resolve().parents[2] / "config" / "pair.yaml"
 PAIR_CONDITIONS = ("A", "B", "C", "R")
 # Declared seed sets: the tuning seeds chose prime_s and the defaults below; reports use the others.
-TUNING_SEEDS: tuple[int, ...] = (101, 102)
+TUNING_SEEDS: tuple[int, ...] = (101, 102, 103)
 REPORT_SEEDS: tuple[int, ...] = (202, 203, 204)
 COMPARED = ("no-priming", "fast-heat", "allston", "two-way", "priming-v2")
 ONSET_FRACTION, STROKE_FRACTION, RETURN_XI = 0.02, 0.90, 0.02

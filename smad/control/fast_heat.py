@@ -400,7 +400,7 @@ class FastHeatController(PrimingV2Controller):
             # only a primed burst: its T_w started at f(σ_max) + ε, tens of °C above a light wire, so the bound binds
             # on a wire still transforming. A burst from T̃ + ε (a cold start, a wire re-actuated mid-return) has a
             # tight start: its bound binds on a wire that is hot indeed (1 s toggles, tuning seeds 101-103: going
-            # on at the cap kept those wires hot and cut full strokes from 161 to 11 of 183)
+            # on at the cap kept those wires hot and cut full strokes from 165 to 8 of 183)
             if self._burst_primed and burst.capped_periods * self.dt_s < BOUND_CAPPED_MAX_S:
                 self.t_ref_c = math.nan
                 return

@@ -99,12 +99,14 @@ class ChannelBoards:
                 np.array(rows, dtype=np.intp),
             ))
         self._one_batch = len(self.batches) == 1 and c_count == 1
-        self._in_order = len(self.batches) == 1
+        self._in_order = len(self.batches) == 1 and np.array_equal(self.batches[0][1], np.arange(self.rows))
+        # where a batch's samples go in the board's (boards, C, n) block: a slice of channels when its
+        # channels are consecutive (a strided copy), else its rows (a fancy-indexed scatter, far slower)
+        self._channel_slices = [_channel_slice(rows, self.boards, c_count) for _, rows in self.batches]
         # the boards' chambers: one each, whatever the channel count
         self.ambients = [Ambient(cfg.environment, s[0].tamb_c, s[0].chamber_phase, s[0].door_openings,
                                  s[0].ambient_ramps) for s in scenarios]
         self.ambient_rows = AmbientRows(self.ambients, vectorize=not live_chamber and self.boards > 1)
-        self._thermocouple_rows = np.arange(self.boards) * c_count    # channel 0 of each board
         self.period_index = 0
         if c_count > 1:
             for kind_cfg, _ in kinds:
@@ -127,16 +129,21 @@ class ChannelBoards:
         parts: list[tuple[np.ndarray, PeriodTruthRows]] = []
         if self._in_order:   # one kind of channel: the batch's rows are the board rows
             blocks, truth = self.batches[0][0].run_period(d, tamb_c=tamb_rows)
-            parts.append((self.batches[0][1], truth))
-        else:
-            blocks = np.empty((self.rows, self.samples_per_period), dtype=SAMPLE_DTYPE)
-            for batch, rows in self.batches:
-                b_blocks, truth = batch.run_period(d[rows], tamb_c=tamb_rows[rows])
+            self.period_index += 1
+            _share_thermocouple(blocks, self.boards, self.channels)
+            return blocks, truth
+        n = self.samples_per_period
+        blocks = np.empty((self.rows, n), dtype=SAMPLE_DTYPE)
+        by_channel = blocks.reshape(self.boards, self.channels, n)
+        for (batch, rows), where in zip(self.batches, self._channel_slices, strict=True):
+            b_blocks, truth = batch.run_period(d[rows], tamb_c=tamb_rows[rows])
+            if where is not None:
+                by_channel[:, where] = b_blocks.reshape(self.boards, -1, n)
+            else:
                 blocks[rows] = b_blocks
-                parts.append((rows, truth))
-        if self.channels > 1:   # one thermocouple per board: every channel's sample carries its reading
-            tc = blocks["tamb_code"][self._thermocouple_rows]
-            blocks["tamb_code"] = np.repeat(tc, self.channels, axis=0)
+            parts.append((rows, truth))
+        if self.channels > 1:
+            _share_thermocouple(blocks, self.boards, self.channels)
         self.period_index += 1
         return blocks, _merge_truth(parts, self.rows)
 
@@ -175,6 +182,20 @@ def _pair_kinds(cfg: Config) -> list[tuple[Config, list[int]]]:
             raise ValueError(f"mechanics.coupling: pair runs every channel in one batch, so their 'chain' sections "
                              f"must be equal; channel {c + 1}'s differs from channel 1's")
     return [(cfg.channel(0), list(range(count)))]
+
+
+def _channel_slice(rows: np.ndarray, boards: int, channels: int) -> slice | None:
+    """The channels c0..c1 of every board, as a slice, when `rows` are exactly those (board by board)."""
+    first = rows[: len(rows) // boards] if boards else rows
+    c0, count = int(first[0]) if len(first) else 0, len(first)
+    expected = (np.arange(boards)[:, None] * channels + np.arange(c0, c0 + count)[None, :]).ravel()
+    return slice(c0, c0 + count) if len(rows) == boards * count and np.array_equal(rows, expected) else None
+
+
+def _share_thermocouple(blocks: np.ndarray, boards: int, channels: int) -> None:
+    """One thermocouple per board: every channel's sample carries channel 0's reading (its chain converts it)."""
+    tc = blocks["tamb_code"].reshape(boards, channels, -1)
+    tc[:, 1:] = tc[:, :1]
 
 
 def _merge_truth(parts: Sequence[tuple[np.ndarray, PeriodTruthRows]], rows: int) -> PeriodTruthRows:

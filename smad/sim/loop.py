@@ -42,6 +42,7 @@ from smad.loop.supervisor import Fault, LoopHealth
 from smad.processing.processor import DataProcessor
 from smad.protocol.samples import SAMPLE_DTYPE
 from smad.sim.link_loss import sample_loss_process
+from smad.sim.steady_rows import OBS_NAMES, STATE_NAMES, SteadyRows
 from smad.timing import PeriodTiming
 
 # a board's pair coordination: (group, period index, control time s, per-channel commands to add to)
@@ -110,7 +111,6 @@ class _Trial:
         self.ci = 0
         self.next_command_t_s = self.pending[0][0] if self.pending else math.inf   # when due() has work
         self.loss: Any = None   # the link's lost frames (smad.sim.link_loss), single-channel batches
-        self.last_sample_t_s = 0.0
         self.rows: list[tuple[float, ...]] = []
         self.states: list[str] = []
         self.obs_rows: list[dict[str, float]] = []
@@ -130,17 +130,49 @@ class _Trial:
         self.next_command_t_s = self.pending[self.ci][0] if self.ci < len(self.pending) else math.inf
         return out
 
-    def result(self, period_s: float, history: _BatchHistory, row: int) -> SimResult:
+    def result(self, period_s: float, history: _BatchHistory, row: int, steady: SteadyRows | None = None) -> SimResult:
         # fromiter over the flat values: np.array on a list of tuples spends most of its time on the shape
         width = len(_COLUMNS)
-        table = np.fromiter(itertools.chain.from_iterable(self.rows), dtype=np.float64,
-                            count=len(self.rows) * width).reshape(-1, width)
-        cols = dict(zip(_COLUMNS, table.T, strict=True)) | history.columns(row, len(self.rows))
-        observables = _observable_columns(self.obs_rows)
+        slow = np.fromiter(itertools.chain.from_iterable(self.rows), dtype=np.float64,
+                           count=len(self.rows) * width).reshape(-1, width)
+        states: list[str] = self.states
+        obs_rows: Sequence[dict[str, float]] = self.obs_rows
+        governor = self.governor
+        mask = steady.mask[:self.n_periods, row] if steady is not None else None
+        if mask is None or not mask.any():
+            table = slow
+            observables = _observable_columns(obs_rows)
+        else:   # the steady periods' records (smad.sim.steady_rows) and the per-row path's, in period order
+            n = self.n_periods
+            assert int(mask.sum()) + len(self.rows) == n
+            others = ~mask
+            table = np.empty((n, width))
+            table[mask] = steady.cols[:n, row][mask]
+            table[others] = slow
+            codes = steady.state[:n, row]
+            merged = np.empty(n, dtype=object)
+            merged[mask] = STATE_NAMES[codes[mask]]
+            merged[others] = states
+            states = merged.tolist()
+            fast_obs = steady.obs[:n, row]
+            if all(tuple(o) == OBS_NAMES for o in obs_rows):
+                flat = np.empty((n, len(OBS_NAMES)))
+                flat[mask] = fast_obs[mask]
+                flat[others] = np.fromiter(itertools.chain.from_iterable(o.values() for o in obs_rows),
+                                           dtype=np.float64, count=len(obs_rows) * len(OBS_NAMES)
+                                           ).reshape(-1, len(OBS_NAMES))
+                observables = {name: flat[:, j].copy() for j, name in enumerate(OBS_NAMES)}
+            else:
+                rows_iter = iter(obs_rows)
+                observables = _observable_columns([
+                    dict(zip(OBS_NAMES, fast_obs[j].tolist(), strict=True)) if mask[j] else next(rows_iter)
+                    for j in range(n)])
+            governor = governor | (steady.governor[:n, row] & mask)
+        cols = dict(zip(_COLUMNS, table.T, strict=True)) | history.columns(row, len(table))
         return SimResult(
-            state=self.states, observables=observables, transitions=self.transitions,
+            state=states, observables=observables, transitions=self.transitions,
             faults=self.faults, command_results=self.results,
-            governor_active=self.governor, period_s=period_s,
+            governor_active=governor, period_s=period_s,
             board_failsafe=self.board_failsafe, board_latches=self.board_latches,
             samples=np.concatenate(self.samples) if self.samples else None,
             **cols,
@@ -233,6 +265,15 @@ def simulate_many(
     history = _BatchHistory(n_samples, total, len(trials))
     make_record = processor.record
     records_kept = keep_samples
+    # rows the steady step may run (never those with a link-loss process)
+    steady = SteadyRows([s.pipeline for s in state], np.arange(len(state)), total,
+                        np.array([s.loss is None for s in state], dtype=bool))
+    use_steady = bool(steady.steady_ok.any())
+    next_command_t_s = np.array([s.next_command_t_s for s in state])
+    n_periods_arr = np.array(n_periods)
+    all_rows = range(len(state))
+    last_sample_t_s = np.zeros(len(state))    # when each row's samples last arrived (its silence timer)
+    unblocked = np.zeros(len(state), dtype=bool)
     for k in range(total):
         t0 = boards.t_s
         start = fw.start_period(k, t0)
@@ -244,12 +285,24 @@ def simulate_many(
         silent = (~start.samples_out).tolist() if fw.any_transport_faults and not start.samples_out.all() else None
         latched = none_latched if fw.all_armed else (fw.state == BOARD_FAILSAFE).tolist()
         blocks, truth = boards.run_period(start.duty.tolist())
-        next_duty = [0.0] * len(state)
+        next_duty = np.zeros(len(state))
         rows = processor.reduce(blocks[:, :cutoff])
         history.add(t0, truth)
         t_control = t0 + t_control_offset
         t_next = t0 + period_s
-        for i, s in enumerate(state):
+        todo: Any = all_rows
+        if use_steady:
+            if silent is None and fw.all_armed:
+                blocked = unblocked
+            else:   # no samples (a link cut, a stall) or a latched board: the per-row path
+                blocked = ~start.samples_out | (fw.state == BOARD_FAILSAFE)
+            todo = steady.period(rows, k, t0, cutoff, t_control, next_command_t_s, n_periods_arr, blocked,
+                                 next_duty, last_sample_t_s, t_next)
+            if records_kept:
+                for i in np.flatnonzero(steady.mask[k]).tolist():
+                    state[i].samples.append(blocks[i])
+        for i in todo:
+            s = state[i]
             if k >= s.n_periods:
                 continue  # a shorter trial in the batch is done: its row idles at duty 0
             if records_kept:
@@ -259,20 +312,24 @@ def simulate_many(
             if silent is not None and silent[i]:
                 record = processor.process(empty, k, t0)
                 health = LoopHealth(0, 0, board_failsafe, s.board_reason if board_failsafe else "",
-                                    (t_control - s.last_sample_t_s) * 1e3)
+                                    (t_control - float(last_sample_t_s[i])) * 1e3)
             elif s.loss is not None and (taken := s.loss.take(blocks[i], k, t0, t_control_offset)):
                 window, lost, since_ms = taken
                 record = s.pipeline.measure(window, k, t0)
-                s.last_sample_t_s = t_next
+                last_sample_t_s[i] = t_next
                 health = LoopHealth(lost, 0, board_failsafe, s.board_reason if board_failsafe else "", since_ms)
             else:
                 record = make_record(rows, i, k, t0, cutoff)
-                s.last_sample_t_s = t_next  # the rest of the period arrives after the step
+                last_sample_t_s[i] = t_next  # the rest of the period arrives after the step
                 if board_failsafe:
                     health = LoopHealth(0, 0, True, s.board_reason, 0.0)
             pipeline = s.pipeline
             was_faulted = pipeline.fault is not None
-            due = s.due(t_control) if s.next_command_t_s <= t_control else ()
+            if s.next_command_t_s <= t_control:
+                due = s.due(t_control)
+                next_command_t_s[i] = s.next_command_t_s
+            else:
+                due = ()
             out = pipeline.step(record, due, health)
             # the host's messages to the board, as the daemon's control loop sends them (none while
             # nothing is or was latched and the host has not tripped the board: HostFailsafe.after)
@@ -301,10 +358,14 @@ def simulate_many(
                 s.governor[k] = True
             if latched[i]:
                 s.board_failsafe[k] = True
+        if use_steady and todo:
+            steady.enter(todo, k + 1)
         fw.set_duties(k + 1, next_duty)   # a finished trial's host keeps its board idle at 0
         if progress is not None:
             progress(k + 1, total)
-    return [s.result(period_s, history, i) for i, s in enumerate(state)]
+    for i in np.flatnonzero(steady.fast):
+        steady.store(i)   # the objects hold the final state, as after the per-row path
+    return [s.result(period_s, history, i, steady) for i, s in enumerate(state)]
 
 
 def _simulate_boards(
@@ -357,9 +418,21 @@ def _simulate_boards(
     groups = [ChannelGroup([s.pipeline for s in state[b * channels:(b + 1) * channels]], cfg.groups,
                            cfg.channel_names) for b in range(n_boards)]
     board_reason = [""] * n_boards
-    last_sample_t_s = [0.0] * n_boards
     history = _BatchHistory(n_samples, total, len(trials))
     empty = np.empty(0, dtype=SAMPLE_DTYPE)
+    rows_total = n_boards * channels
+    # a board with a pair coordinator adds commands every period: never on the steady path
+    coordinated = np.array([coordinators is not None and coordinators[i // channels] is not None
+                            for i in range(rows_total)], dtype=bool)
+    steady = SteadyRows([s.pipeline for s in state], np.arange(rows_total) // channels, total, ~coordinated,
+                        boards_mode=True,
+                        board_check=lambda b: not groups[b]._clear_after and not groups[b].host.tripped)
+    use_steady = bool(steady.steady_ok.any())
+    next_command_t_s = np.array([s.next_command_t_s for s in state])
+    n_periods_arr = np.array(n_periods)
+    last_sample_t_s = np.zeros(rows_total)     # per channel, the same for a board's channels
+    unblocked = np.zeros(rows_total, dtype=bool)
+    every_board = range(n_boards)
     for k in range(total):
         t0 = boards.t_s
         start = fw.start_period(k, t0)
@@ -373,26 +446,43 @@ def _simulate_boards(
         reduced = ([kinds[0][0].reduce(blocks[:, :cutoff])] if len(kinds) == 1 else
                    [proc.reduce(blocks[rows, :cutoff]) for proc, rows in kinds])
         history.add(t0, truth)
-        next_duty = [0.0] * (n_boards * channels)   # board by board, channel by channel
-        for b, group in enumerate(groups):
+        next_duty = np.zeros(rows_total)   # board by board, channel by channel
+        todo: Any = every_board
+        if use_steady:
+            if all(samples_out) and not any(latched):
+                blocked = unblocked
+            else:
+                blocked = np.repeat(~start.samples_out | (fw.state == BOARD_FAILSAFE), channels)
+            slow_rows = steady.period(reduced[0] if len(kinds) == 1 else list(zip(reduced, [r for _, r in kinds],
+                                                                                   strict=True)),
+                                      k, t0, cutoff, t0 + t_control_offset, next_command_t_s, n_periods_arr,
+                                      blocked, next_duty, last_sample_t_s, t0 + period_s)
+            todo = sorted({i // channels for i in slow_rows})
+            if keep_samples:
+                for i in np.flatnonzero(steady.mask[k]).tolist():
+                    if k < state[i].n_periods:
+                        state[i].samples.append(blocks[i])
+        for b in todo:
+            group = groups[b]
             board_failsafe = group.host.board_failsafe(latched[b])
             records = []
             health = HEALTHY
             if not samples_out[b]:
                 health = LoopHealth(0, 0, board_failsafe, board_reason[b] if board_failsafe else "",
-                                    (t0 + t_control_offset - last_sample_t_s[b]) * 1e3)
+                                    (t0 + t_control_offset - float(last_sample_t_s[b * channels])) * 1e3)
                 records = [kinds[where[b * channels + c][0]][0].process(empty, k, t0) for c in range(channels)]
             else:
                 for c in range(channels):
                     kind, j = where[b * channels + c]
                     records.append(kinds[kind][0].record(reduced[kind], j, k, t0, cutoff))
-                last_sample_t_s[b] = t0 + period_s
+                last_sample_t_s[b * channels:(b + 1) * channels] = t0 + period_s
                 if board_failsafe:
                     health = LoopHealth(0, 0, True, board_reason[b], 0.0)
             mine = state[b * channels:(b + 1) * channels]
             t_control = t0 + t_control_offset
             commands = [s.due(t_control) if k < s.n_periods and s.next_command_t_s <= t_control else []
                         for s in mine]
+            next_command_t_s[b * channels:(b + 1) * channels] = [s.next_command_t_s for s in mine]
             if coordinators is not None and coordinators[b] is not None:
                 coordinators[b](group, k, t0 + t_control_offset, commands)
             out = group.step(records, commands, health)
@@ -427,10 +517,14 @@ def _simulate_boards(
                     s.governor[k] = True
                 if latched[b]:
                     s.board_failsafe[k] = True
+        if use_steady and todo:
+            steady.enter([b * channels for b in todo], k + 1)
         fw.set_duties(k + 1, next_duty)
         if progress is not None:
             progress(k + 1, total)
-    return [s.result(period_s, history, i) for i, s in enumerate(state)]
+    for i in np.flatnonzero(steady.fast):
+        steady.store(i)
+    return [s.result(period_s, history, i, steady) for i, s in enumerate(state)]
 
 
 def simulate(

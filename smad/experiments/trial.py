@@ -80,8 +80,7 @@ def evaluate(cfg: Mapping[str, Any], spec: TrialSpec, plan: TrialPlan, draw: Sce
     t = np.asarray(sim.t_s, dtype=np.float64)
     period_s = float(sim.period_s)
     t_truth = t + period_s                    # WireTruth is the state at the end of each period
-    state = np.asarray(sim.state)
-    # from the list of str: numpy's str_ elements of `state` hash and compare several times slower
+    # from the list of str: numpy's str_ elements hash and compare several times slower
     maintain = mx.maintenance_mask(sim.state, _PRIMED_STATE)
     preheat = mx.maintenance_mask(sim.state, _PREHEAT_STATE)
     t_cmd = plan.actuate_at_s
@@ -179,7 +178,8 @@ def evaluate(cfg: Mapping[str, Any], spec: TrialSpec, plan: TrialPlan, draw: Sce
         "t_est_minus_true_c": t_est_err,
         "t_ref_minus_tpeak_est_c": ref_below,
         "zero_mm": zero_mm,
-        "faulted": bool(fault_reasons) or bool(np.any(state == "FAULT")),
+        # a membership test on the list: an array of 2250 str costs a millisecond to build
+        "faulted": bool(fault_reasons) or "FAULT" in list(sim.state),
         "fault_reason": fault_reasons[0] if fault_reasons else None,
     }
     return out

@@ -154,18 +154,19 @@ class _Trial:
             merged[mask] = STATE_NAMES[codes[mask]]
             merged[others] = states
             states = merged.tolist()
-            fast_obs = steady.obs[:n, row]
-            if all(tuple(o) == OBS_NAMES for o in obs_rows):
-                flat = np.empty((n, len(OBS_NAMES)))
+            names = OBS_NAMES[:steady.obs_count(row)]
+            fast_obs = steady.obs[:n, row, :len(names)]
+            if all(tuple(o) == names for o in obs_rows):
+                flat = np.empty((n, len(names)))
                 flat[mask] = fast_obs[mask]
                 flat[others] = np.fromiter(itertools.chain.from_iterable(o.values() for o in obs_rows),
-                                           dtype=np.float64, count=len(obs_rows) * len(OBS_NAMES)
-                                           ).reshape(-1, len(OBS_NAMES))
-                observables = {name: flat[:, j].copy() for j, name in enumerate(OBS_NAMES)}
+                                           dtype=np.float64, count=len(obs_rows) * len(names)
+                                           ).reshape(-1, len(names))
+                observables = {name: flat[:, j].copy() for j, name in enumerate(names)}
             else:
                 rows_iter = iter(obs_rows)
                 observables = _observable_columns([
-                    dict(zip(OBS_NAMES, fast_obs[j].tolist(), strict=True)) if mask[j] else next(rows_iter)
+                    dict(zip(names, fast_obs[j].tolist(), strict=True)) if mask[j] else next(rows_iter)
                     for j in range(n)])
             governor = governor | (steady.governor[:n, row] & mask)
         cols = dict(zip(_COLUMNS, table.T, strict=True)) | history.columns(row, len(table))

@@ -23,25 +23,27 @@ import numpy as np
 from numba import njit
 
 from smad.control.base import State
+from smad.control.no_priming import NoPrimingController
 from smad.control.priming import PrimingController, PrimingThesisController
 from smad.plant import hysteresis as _loops
 
 # the controllers whose steady periods the kernel runs (exact types: a subclass may change any step)
-STEADY_TYPES = (PrimingController, PrimingThesisController)
-# PrimingController._observables, in its order
+STEADY_TYPES = (PrimingController, PrimingThesisController, NoPrimingController)
+# PrimingController._observables, in its order; ControllerCore's (no-priming) are the first nine
 OBS_NAMES = ("t_est_c", "t_on_c", "t_ref_c", "t_peak_c", "stress_est_mpa", "power_w", "c_scaling",
              "duty_wanted", "r_old_ohm", "xi_est", "stress_raw_mpa", "guard_c")
+CORE_OBS = 9
 STATE_CODES = (State.IDLE, State.PREHEAT, State.MAINTAIN, State.ACTUATE, State.COOLDOWN, State.FAULT)
 STATE_NAMES = np.array([s.value for s in STATE_CODES], dtype=object)
 _IDLE, _PREHEAT, _MAINTAIN, _ACTUATE, _COOLDOWN = 0, 1, 2, 3, 4
-_STEADY_STATES = {State.IDLE: _IDLE, State.MAINTAIN: _MAINTAIN, State.ACTUATE: _ACTUATE,
+_STEADY_STATES = {State.IDLE: _IDLE, State.PREHEAT: _PREHEAT, State.MAINTAIN: _MAINTAIN, State.ACTUATE: _ACTUATE,
                   State.COOLDOWN: _COOLDOWN}
 
 # float state, one column each
 (F_TAMB, F_TEMP, F_DIST, F_LAST_R, F_LAST_V, F_R, F_T_ON, F_T_TOP, F_DUTY_CMD, F_POWER_CMD, F_DUTY_WANTED,
  F_T_REF, F_R_OLD, F_STRESS, F_STRESS_RAW, F_T_PEAK, F_XI, F_GUARD, F_C_SCALING, F_CEILING, F_LOOPS_XI,
- F_SUP_R, F_SUP_V, F_E_SUM, F_LAST_T, F_DUTY_SENT) = range(26)
-NF = 26
+ F_SUP_R, F_SUP_V, F_E_SUM, F_LAST_T, F_DUTY_SENT, F_D_R1, F_D_T1, F_D_R2, F_D_T2, F_T_TOP_MAX) = range(31)
+NF = 31
 # int state
 I_STATE, I_LAST_K, I_LAST_SAMPLE_K, I_E_LEN, I_E_OLDEST, I_MAINT, I_W_LEN, I_W_HEAD, I_LINK = range(9)
 NI = 9
@@ -52,8 +54,8 @@ NI = 9
  C_LA, C_LB, C_LC, C_LSHIFT, C_LBCOOL,
  C_S0, C_DS, C_NTAB, C_TAB_OFF, C_PT0, C_PDT, C_PNT, C_PR0, C_PDR, C_PNR, C_PSI_OFF, C_S_LO, C_S_HI,
  C_R_MIN, C_R_MAX, C_V_MIN, C_V_MAX, C_TA_MIN, C_TA_MAX, C_T_MAX, C_FALL, C_STEADY, C_SETTLE, C_NWIN,
- C_NEN, C_P_SUS, C_PERIOD) = range(62)
-NC = 62
+ C_NEN, C_P_SUS, C_PERIOD, C_FLOOR, C_PREDICTIVE, C_LOOKAHEAD, C_WIN_HI, C_PRE_RATE, C_NO_PRIMING) = range(68)
+NC = 68
 
 
 _TABLES: weakref.WeakKeyDictionary[Any, tuple[np.ndarray, np.ndarray]] = weakref.WeakKeyDictionary()
@@ -79,6 +81,7 @@ class SteadyRows:
         self.rows = rows
         self.board_of = np.ascontiguousarray(board_of, dtype=np.int64)
         self.supported = np.array([type(p.controller) in STEADY_TYPES for p in pipelines], dtype=bool)
+        self.priming = [type(p.controller) is not NoPrimingController for p in pipelines]
         self.fast = np.zeros(rows, dtype=bool)          # the arrays hold the row's state (not its objects)
         self.steady_ok = self.supported.copy() if steady_ok is None else self.supported & steady_ok
         self.boards_mode = boards_mode    # a board's channels step past their trial's end (the host keeps them)
@@ -113,6 +116,9 @@ class SteadyRows:
         for i, p in enumerate(pipelines):
             if not self.supported[i]:
                 continue
+            if not self.priming[i]:
+                self._constants(i, p, 0, 0)
+                continue
             inv = p.controller.inverse
             if id(inv) not in tables:
                 tables[id(inv)] = (f_len, psi_len)
@@ -129,13 +135,29 @@ class SteadyRows:
     def _constants(self, i: int, p: Any, tab_off: int, psi_off: int) -> None:
         c = self.cst[i]
         ctl, sup = p.controller, p.supervisor
-        inner, inv = ctl.inner, ctl.inverse
-        m = inv.model
+        inner = ctl.inner
         c[C_SPP], c[C_G], c[C_CAP], c[C_DT_IN], c[C_A_IN] = (ctl.samples_per_period, inner.conductance_w_c,
                                                              inner.capacity_j_c, inner.dt_s, inner.a)
         c[C_GAIN], c[C_PLIM], c[C_MIN_DUTY], c[C_COOL] = (inner.gain_w_c, inner.power_limit_w, ctl.min_duty,
                                                           ctl.cooldown_margin_c)
         c[C_ACT_RATE], c[C_DT] = ctl.actuation_rate_c_s, ctl.dt_s
+        c[C_R_MIN], c[C_R_MAX], c[C_V_MIN], c[C_V_MAX] = sup.r_min, sup.r_max, sup.v_min, sup.v_max
+        c[C_TA_MIN], c[C_TA_MAX], c[C_T_MAX] = sup.tamb_min, sup.tamb_max, sup.t_max
+        c[C_FALL], c[C_STEADY], c[C_SETTLE], c[C_NWIN] = (sup.fall_ohm, sup.tref_steady_c, sup.settle_periods,
+                                                          sup._window.maxlen)
+        c[C_NEN], c[C_P_SUS], c[C_PERIOD] = sup._n_energy, sup.p_sustained_w, sup.period_s
+        det = ctl.detector
+        c[C_FLOOR], c[C_PREDICTIVE], c[C_LOOKAHEAD] = det.floor_c, float(det.predictive), det.lookahead
+        c[C_WIN_HI] = ctl.peak_window_c[1]
+        c[C_NO_PRIMING] = float(not self.priming[i])
+        # the constants must be what the objects compute with, exactly: a float() of each is the same double
+        for j in (C_SETTLE, C_NWIN, C_NEN, C_SPP):
+            assert float(int(c[j])) == c[j]
+        if not self.priming[i]:
+            return
+        inv = ctl.inverse
+        m = inv.model
+        c[C_PRE_RATE] = ctl.preheat_rate_c_s
         c[C_GUARD_ON], c[C_HYST] = float(ctl.thermal_guard), float(ctl.hysteresis)
         c[C_LOOPS] = float(ctl.loops is not None)
         c[C_STEP_RATE], c[C_RISE_RATE], c[C_RELEASE] = ctl.step_rate_mpa, ctl.rise_rate_mpa_s, ctl.guard_release_c
@@ -151,14 +173,12 @@ class SteadyRows:
         c[C_PT0], c[C_PDT], c[C_PNT] = inv._t0, inv._dt, inv._nt
         c[C_PR0], c[C_PDR], c[C_PNR] = inv._r0, inv._dr, inv._nr
         c[C_PSI_OFF], c[C_S_LO], c[C_S_HI] = psi_off, inv.stress_lo_mpa, inv.stress_hi_mpa
-        c[C_R_MIN], c[C_R_MAX], c[C_V_MIN], c[C_V_MAX] = sup.r_min, sup.r_max, sup.v_min, sup.v_max
-        c[C_TA_MIN], c[C_TA_MAX], c[C_T_MAX] = sup.tamb_min, sup.tamb_max, sup.t_max
-        c[C_FALL], c[C_STEADY], c[C_SETTLE], c[C_NWIN] = (sup.fall_ohm, sup.tref_steady_c, sup.settle_periods,
-                                                          sup._window.maxlen)
-        c[C_NEN], c[C_P_SUS], c[C_PERIOD] = sup._n_energy, sup.p_sustained_w, sup.period_s
-        # the constants must be what the objects compute with, exactly: a float() of each is the same double
-        for j in (C_SETTLE, C_NWIN, C_NEN, C_NTAB, C_PNT, C_PNR, C_SPP):
+        for j in (C_NTAB, C_PNT, C_PNR):
             assert float(int(c[j])) == c[j]
+
+    def obs_count(self, i: int) -> int:
+        """How many of OBS_NAMES row i's controller reports."""
+        return len(OBS_NAMES) if self.priming[i] else CORE_OBS
 
     # ------------------------------------------------------------------ objects <-> arrays
     def can_enter(self, i: int, k: int) -> bool:
@@ -178,13 +198,19 @@ class SteadyRows:
                                                                      ctl.last_r_ohm, ctl.last_supply_v)
         f[F_R], f[F_T_ON], f[F_T_TOP], f[F_DUTY_CMD], f[F_POWER_CMD] = (ctl.r_ohm, ctl.t_on_c, ctl.t_top_c,
                                                                         ctl.duty_cmd, ctl.power_cmd_w)
-        f[F_DUTY_WANTED], f[F_T_REF], f[F_R_OLD], f[F_STRESS], f[F_STRESS_RAW] = (
-            ctl.duty_wanted, ctl.t_ref_c, ctl.r_old_ohm, ctl.stress_est_mpa, ctl.stress_raw_mpa)
-        f[F_T_PEAK], f[F_XI], f[F_GUARD], f[F_C_SCALING], f[F_CEILING] = (ctl.t_peak_c, ctl.xi_est, ctl.guard_c,
-                                                                          ctl.c_scaling, ctl.ceiling_c)
+        f[F_DUTY_WANTED], f[F_T_REF], f[F_R_OLD], f[F_STRESS] = (ctl.duty_wanted, ctl.t_ref_c, ctl.r_old_ohm,
+                                                                 ctl.stress_est_mpa)
+        f[F_T_PEAK], f[F_C_SCALING], f[F_CEILING] = ctl.t_peak_c, ctl.c_scaling, ctl.ceiling_c
         f[F_LAST_T], f[F_DUTY_SENT] = ctl.last_t_s, p._duty_sent
+        det = ctl.detector
+        f[F_D_R1], f[F_D_T1], f[F_D_R2], f[F_D_T2] = det.r1, det.t1, det.r2, det.t2
         self.cst[i, C_T_BUFFER] = ctl.t_buffer_c
-        loops = ctl.loops
+        primed = self.priming[i]
+        if primed:
+            f[F_STRESS_RAW], f[F_XI], f[F_GUARD], f[F_T_TOP_MAX] = (ctl.stress_raw_mpa, ctl.xi_est, ctl.guard_c,
+                                                                    ctl.t_top_max_c)
+            self.is_[i, I_LAST_SAMPLE_K] = ctl._last_sample_k
+        loops = ctl.loops if primed else None
         if loops is not None:
             f[F_LOOPS_XI] = loops.xi
             self.stack_u[i] = loops.stack_u[0]
@@ -198,7 +224,6 @@ class SteadyRows:
         n[I_E_LEN], n[I_E_OLDEST] = len(ring), sup._energy_oldest
         n[I_STATE] = _STEADY_STATES[ctl.state]
         n[I_LAST_K] = ctl.last_period_index if ctl.last_period_index is not None else -1
-        n[I_LAST_SAMPLE_K] = ctl._last_sample_k
         n[I_MAINT] = sup._maintain_periods
         window = sup._window
         for j, w in enumerate(window):
@@ -220,13 +245,19 @@ class SteadyRows:
         ctl.last_r_ohm, ctl.last_supply_v, ctl.r_ohm = f[F_LAST_R], f[F_LAST_V], f[F_R]
         ctl.t_on_c, ctl.t_top_c, ctl.duty_cmd, ctl.power_cmd_w = f[F_T_ON], f[F_T_TOP], f[F_DUTY_CMD], f[F_POWER_CMD]
         ctl.duty_wanted, ctl.t_ref_c, ctl.r_old_ohm = f[F_DUTY_WANTED], f[F_T_REF], f[F_R_OLD]
-        ctl.stress_est_mpa, ctl.stress_raw_mpa, ctl.t_peak_c = f[F_STRESS], f[F_STRESS_RAW], f[F_T_PEAK]
-        ctl.xi_est, ctl.guard_c, ctl.c_scaling, ctl.ceiling_c = f[F_XI], f[F_GUARD], f[F_C_SCALING], f[F_CEILING]
+        ctl.stress_est_mpa, ctl.t_peak_c = f[F_STRESS], f[F_T_PEAK]
+        ctl.c_scaling, ctl.ceiling_c = f[F_C_SCALING], f[F_CEILING]
         ctl.last_t_s = f[F_LAST_T]
+        det = ctl.detector
+        det.r1, det.t1, det.r2, det.t2 = f[F_D_R1], f[F_D_T1], f[F_D_R2], f[F_D_T2]
         ctl.state = STATE_CODES[n[I_STATE]]
         ctl.last_period_index = n[I_LAST_K] if n[I_LAST_K] >= 0 else None
-        ctl._last_sample_k = n[I_LAST_SAMPLE_K]
-        loops = ctl.loops
+        primed = self.priming[i]
+        if primed:
+            ctl.stress_raw_mpa, ctl.xi_est, ctl.guard_c, ctl.t_top_max_c = (f[F_STRESS_RAW], f[F_XI], f[F_GUARD],
+                                                                            f[F_T_TOP_MAX])
+            ctl._last_sample_k = n[I_LAST_SAMPLE_K]
+        loops = ctl.loops if primed else None
         if loops is not None:
             loops.xi = f[F_LOOPS_XI]
             loops.stack_u[0] = self.stack_u[i]
@@ -459,11 +490,46 @@ def steady_step(
         temp = tamb + a * (temp - tamb) + (1.0 - a) * (duty * p_on + dist) / g
         f[F_TEMP] = temp
         # ---- the outer system
-        heating = st in (_MAINTAIN, _ACTUATE)
+        heating = st in (_PREHEAT, _MAINTAIN, _ACTUATE)
         if heating:
             if not math.isfinite(temp):
                 continue   # ControllerCore faults: the per-row path
-            if st == _ACTUATE:
+            if st == _PREHEAT:
+                # PrimingController._search_peak and PeakDetector.update on a period where trg.R does
+                # not fire (when it fires, or the window's top is passed: a transition, the per-row path)
+                if f[F_T_TOP] > f[F_T_TOP_MAX]:
+                    f[F_T_TOP_MAX] = f[F_T_TOP]
+                r_ohm = f[F_R]
+                t_c = f[F_T_ON]
+                if r_ohm > 0.0:
+                    r1, t1, r2, t2 = f[F_D_R1], f[F_D_T1], f[F_D_R2], f[F_D_T2]
+                    f[F_D_R2], f[F_D_T2], f[F_D_R1], f[F_D_T1] = r1, t1, r_ohm, t_c
+                    if r1 > 0.0 and t1 >= c[C_FLOOR]:
+                        if r_ohm - r1 <= 0.0:
+                            continue   # fell: trg.R
+                        if c[C_PREDICTIVE] != 0.0 and r2 > 0.0 and t_c > t1 > t2:
+                            d_new = (r_ohm - r1) / (t_c - t1)
+                            d_old = (r1 - r2) / (t1 - t2)
+                            if d_old > 0.0 and d_new < d_old:
+                                m_new = 0.5 * (t_c + t1)
+                                m_old = 0.5 * (t1 + t2)
+                                curvature = (d_new - d_old) / (m_new - m_old)
+                                v_c = m_new - d_new / curvature
+                                if v_c < t_c + c[C_LOOKAHEAD] * (t_c - t1):
+                                    continue   # the vertex lies before the next sample: trg.R
+                if f[F_T_REF] > c[C_WIN_HI]:
+                    continue   # no peak in the window: a fault
+                f[F_T_REF] += c[C_PRE_RATE] * c[C_DT]
+            elif st == _ACTUATE:
+                if c[C_NO_PRIMING] != 0.0 and math.isnan(f[F_T_PEAK]):
+                    # NoPrimingController._outer: the thesis's detector until the first peak (when it
+                    # fires the ceiling moves: the per-row path)
+                    r_ohm = f[F_R]
+                    if r_ohm > 0.0:
+                        r1, t1 = f[F_D_R1], f[F_D_T1]
+                        f[F_D_R2], f[F_D_T2], f[F_D_R1], f[F_D_T1] = r1, t1, r_ohm, f[F_T_ON]
+                        if r1 > 0.0 and t1 >= c[C_FLOOR] and r_ohm - r1 <= 0.0:
+                            continue
                 step = c[C_ACT_RATE] * c[C_DT]
                 t = f[F_T_REF]
                 target = f[F_CEILING]

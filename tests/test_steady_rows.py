@@ -47,9 +47,11 @@ def _same(a, b) -> None:
         [(r.command, r.ok, r.message, r.period_index) for r in b.command_results]
 
 
-@pytest.mark.parametrize("path", [None, "config/quad.yaml"])
-def test_steady_step_is_the_per_row_path_bit_for_bit(path, monkeypatch):
-    cfg = load_config([path] if path else [])
+@pytest.mark.parametrize("path,sets", [(None, ()), ("config/quad.yaml", ()),
+                                       # the I2t governor cutting the duty of primed wires
+                                       (None, ("supervisor.sustained_power_max_w=2.5",))])
+def test_steady_step_is_the_per_row_path_bit_for_bit(path, sets, monkeypatch):
+    cfg = load_config([path] if path else [], sets)
     controllers = ["priming", "priming-thesis", "no-priming", "priming"]
     fast = _run(cfg, controllers, True, monkeypatch)
     slow = _run(cfg, controllers, False, monkeypatch)
@@ -58,6 +60,8 @@ def test_steady_step_is_the_per_row_path_bit_for_bit(path, monkeypatch):
     # and the steady step did run: a faulted, re-armed and held trial still has steady periods
     assert any(r.command == "fault-clear" and r.ok for r in fast[0].command_results)
     assert "MAINTAIN" in fast[0].state and "PREHEAT" in fast[0].state
+    if sets:
+        assert all(r.governor_active.sum() > 20 for r in fast)
 
 
 def test_the_steady_step_runs_most_periods(monkeypatch):

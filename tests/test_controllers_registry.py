@@ -14,6 +14,10 @@ from smad.control.registry import controller_names, make_controller
 SMAD = Path(__file__).resolve().parent.parent / "smad"
 CALLERS = ["loop", "sim", "runtime", "experiments", "daemon", "cli", "bench"]
 CONFIG_NAMES = {"cfg", "config", "_cfg", "base_cfg"}   # cfg.controller is the config section, not the object
+# modules that run exact controller types on purpose and read their internals: sim/steady_rows.py is the
+# compiled steady step of `priming`, `priming-thesis` and `no-priming` (exact types, STEADY_TYPES); any
+# other controller, a subclass included, takes the per-row path, which uses only the protocol
+SPECIALISED = {"sim/steady_rows.py"}
 
 
 def _protocol_members() -> set[str]:
@@ -39,6 +43,8 @@ def _uses() -> dict[str, list[str]]:
     used: dict[str, list[str]] = {}
     for part in CALLERS:
         for path in sorted((SMAD / part).rglob("*.py")):
+            if path.relative_to(SMAD).as_posix() in SPECIALISED:
+                continue
             for node in ast.walk(ast.parse(path.read_text())):
                 if isinstance(node, ast.Attribute) and _is_controller(node.value):
                     used.setdefault(node.attr, []).append(f"{path.relative_to(SMAD.parent)}:{node.lineno}")

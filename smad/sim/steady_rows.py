@@ -1,15 +1,20 @@
 """The steady periods of a lockstep batch as one compiled step for all its rows (docs/multichannel.md, speed).
 
 Most periods of a trial are alike: no command, no fault, no transition, a healthy link. For the
-priming controllers (`priming`, `priming-thesis`) in IDLE, MAINTAIN, ACTUATE and COOLDOWN such a period
-is ControlPipeline.step -> ControllerCore.step -> Supervisor.check/govern on plain floats; `steady_step`
-runs exactly those operations, in the same order on the same doubles, for every row at once, so the
-results are the same bit for bit. The rows' state lives in arrays while they are steady (`SteadyRows`),
-and is written back to their Python objects (controller, supervisor, pipeline) the moment a row leaves:
-a command is due, its state is one the kernel does not run (PREHEAT, FAULT), or its step would change
-anything the kernel does not do (a transition, a fault, a NaN where Python would raise). Such a step is
-not committed: the row's period runs on the per-row path, from the objects, as before. A board's
-channels go together (the group policy is per board): one row that leaves takes its board with it.
+priming controllers (`priming`, `priming-thesis`: IDLE, PREHEAT while trg.R does not fire, MAINTAIN,
+ACTUATE, COOLDOWN) and `no-priming` (IDLE, ACTUATE, COOLDOWN) such a period is ControlPipeline.step ->
+ControllerCore.step -> Supervisor.check/govern on plain floats; `steady_step` runs exactly those
+operations, in the same order on the same doubles, for every row at once, so the results are the same
+bit for bit. The rows' state lives in arrays while they are steady (`SteadyRows`), and is written back
+to their Python objects (controller, supervisor, pipeline) the moment a row leaves: a command is due,
+its state is one the kernel does not run (FAULT), or its step would change anything the kernel does
+not do (a transition, a fault, a NaN where Python would raise). Such a step is not committed: the row's
+period runs on the per-row path, from the objects, as before. A board's channels go together (the
+group policy is per board): one row that leaves takes its board with it.
+
+This module reads the internals of those exact classes (and of Supervisor and ControlPipeline): a change
+to one of their steps must be made here too. tests/test_steady_rows.py runs both paths and compares them
+bit for bit (it fails on a one-ulp change).
 """
 
 from __future__ import annotations

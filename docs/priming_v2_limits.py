@@ -3,6 +3,7 @@
 
     .venv/bin/python docs/priming_v2_limits.py [DIR ...]
     .venv/bin/python docs/priming_v2_limits.py --holds SEED
+    .venv/bin/python docs/priming_v2_limits.py --load-on SEED [TRIALS]
 
 Without DIR: the SV floor (the plant's minor loops, the config's numbers) and the spread that the
 40 ms period alone gives setting means of n trials. With campaign DIRs (`smad sim campaign --out
@@ -48,9 +49,9 @@ def sv_floor(cfg) -> list[str]:
     excess = inv.t_peak_c(ctl.stress_hi_mpa) - ctl.t_buffer_c - ctl.coldest_ambient_c
     gust = ctl.gust_h_fraction * m.conductance_w_c * excess * ctl.dt_s / m.heat_capacity_j_c
     buffers.append(("T_buffer at -30 C", ctl._buffer_c(max(ctl.cusum_drift_c, gust))))
-    out = ["| stress | xi at the peak | dxi/dT just below it | strain per C | SV_min at "
+    out = ["| stress | xi at the peak | dxi/dT just below it | dxi/dT at T_buffer below | strain per C | SV_min at "
            + " | SV_min at ".join(f"{name} = {dt:.2f} C" for name, dt in buffers)
-           + " | largest dT for SV >= -0.05 % |", "|---|---|---|---|" + "---|" * len(buffers) + "---|"]
+           + " | largest dT for SV >= -0.05 % |", "|---|---|---|---|---|" + "---|" * len(buffers) + "---|"]
     for sigma in (101.0, 189.0, 277.0):
         t_pk = inv.t_peak_c(sigma)
         u_r = t_pk - b * sigma
@@ -62,11 +63,95 @@ def sv_floor(cfg) -> list[str]:
             return -(branch_xi(u_r - dt, u_r, xi_r, -math.inf, 1.0, a, c, off) - xi_r) * eps
 
         slope = -sv(0.1) / 0.1 / eps
+        at_hold = -(sv(buffers[0][1] + 0.05) - sv(buffers[0][1] - 0.05)) / 0.1 / eps
         dts = np.linspace(0.0, 10.0, 1001)
         ok = dts[np.array([sv(x) >= -0.05 for x in dts])]
         cells = " | ".join(f"{sv(dt):+.3f} %" for _, dt in buffers)
-        out.append(f"| {sigma:.0f} MPa | {xi_r:.3f} | {slope:.4f} /C | {slope * eps:.4f} %/C | {cells} "
+        out.append(f"| {sigma:.0f} MPa | {xi_r:.3f} | {slope:.4f} /C | {at_hold:.4f} /C | {slope * eps:.4f} %/C "
+                   f"| {cells} "
                    f"| {ok.max():.1f} C |")
+    return out
+
+
+def load_on_band(cfg) -> list[str]:
+    """A load going on (C/l2h, +load_step_mpa as a raised cosine): what R alone allows.
+
+    Before the rise alarm the controller cannot know: at unchanged heat u = T - b*sigma falls by
+    b * (the load moved by then), and the wire re-forms martensite down its cooling minor branch.
+    After it, sigma-hat is read from R, so an error eps of the open-loop T-tilde while the load moves
+    ends the hold at du = (1 + s/kappa)*eps - (b - s)*dsigma for a hold slope s (C/MPa): it must stay
+    below T_buffer (no transformation) and above -U_s (the fall that re-forms load_on_strain_pct)."""
+    ph = cfg["plant"]["phase"]
+    a, b, c = ph["a_per_c"], ph["b_c_per_mpa"], ph["c_c"]
+    st = cfg["plant"]["strain"]
+    ctl = make_controller(cfg, "priming-v2")
+    inv = ctl.inverse
+    s0, ds = 101.0, ctl.load_step_mpa
+    ctl.stress_est_mpa, ctl.t_peak_c, ctl.t_buffer_c = s0, inv.t_peak_c(s0), ctl.t_buffer_nominal_c
+    u_r = ctl.t_peak_c - b * s0
+    xi_r = 1.0 / (1.0 + math.exp(a * (u_r - c)))
+    off = ph["cooling_shift_c"] + (b - ph["cooling_b_c_per_mpa"]) * s0
+    kappa = inv.frozen_temp_per_stress(xi_r)
+    u_h = u_r - ctl.t_buffer_c
+    xi_h = branch_xi(u_h, u_r, xi_r, -math.inf, 1.0, a, c, off)
+    eps_m = st["martensite_strain_pct"] + st["martensite_strain_pct_per_mpa"] * (s0 + ds)
+    out = ["| rise alarm | periods to it | load moved | u fall at unchanged heat | strain re-formed by then |",
+           "|---|---|---|---|---|"]
+    for alarm in sorted({ctl.cusum_alarm_rise_c, ctl.cusum_alarm_fall_c, 0.8}, reverse=True):
+        g, moved, k = 0.0, 0.0, 0
+        while g <= alarm:
+            k += 1
+            now = ctl._load_moved_mpa(k * ctl.dt_s)
+            g = max(0.0, g + kappa * (now - moved) - ctl.drift_c)
+            moved = now
+        fall = b * moved
+        strain = (branch_xi(u_h - fall, u_r, xi_r, -math.inf, 1.0, a, c, off) - xi_h) * eps_m
+        mark = " (the config's)" if alarm == ctl.cusum_alarm_rise_c else ""
+        out.append(f"| {alarm:.1f} C{mark} | {k} | {moved:.1f} MPa | {fall:.2f} C | {strain:.3f} % |")
+    u_s = 0.0
+    while (branch_xi(u_h - u_s - 0.01, u_r, xi_r, -math.inf, 1.0, a, c, off) - xi_h) * eps_m < 0.05:
+        u_s += 0.01
+    f_slope = (inv.t_peak_c(s0 + ds) - inv.t_peak_c(s0)) / ds
+    out += ["", f"kappa = {kappa:.3f} C/MPa, T_buffer = {ctl.t_buffer_c:.2f} C, U_s = {u_s:.2f} C "
+            f"(0.05 % of strain from the hold at {s0:.0f} MPa), dsigma = {ds:.0f} MPa:", "",
+            "| hold slope s | du per C of eps (1 + s/kappa) | du at eps = 0 | eps tolerated, wire hotter than T-tilde "
+            "| eps tolerated, wire colder |", "|---|---|---|---|---|"]
+    for name, slope in (("f (the model's peak)", f_slope), ("priming-v2's (_load_on_slope)", ctl._load_on_slope()),
+                        ("b (Clausius-Clapeyron)", b)):
+        gain, bias = 1.0 + slope / kappa, -(b - slope) * ds
+        out.append(f"| {name}: {slope:.4f} C/MPa | {gain:.2f} | {bias:+.2f} C "
+                   f"| {(ctl.t_buffer_c - bias) / gain:+.2f} C "
+                   f"| {-(u_s + bias) / gain:+.2f} C |")
+    return out
+
+
+def load_on_trials(cfg, seed: int, trials: int) -> list[str]:
+    """C/l2h trials of campaign seed `seed`: the open-loop error eps (change of T-tilde - T over LOAD_ON)
+    and where the hold ended in u, against the load-on strain."""
+    from smad.experiments.conditions import condition_specs
+    from smad.experiments.trial import simulate_trials
+
+    b = cfg["plant"]["phase"]["b_c_per_mpa"]
+    out = ["| trial | rise alarm after | eps over LOAD_ON | u at LOAD_ON's end - before the load | "
+           "u 2 s later - before | load-on strain | xi deficit | t_AD |", "|---|---|---|---|---|---|---|---|"]
+    specs = [s for s in condition_specs(cfg, "C", ["priming-v2"], trials, seed) if s.setting == "C/l2h"]
+    for run in simulate_trials(cfg, specs):
+        sim, m = run.sim, run.metrics
+        ob = sim.observables
+        lo = np.flatnonzero(ob["phase_code"] == 3)
+        if lo.size == 0:
+            out.append(f"| {run.spec.trial} | no LOAD_ON | | | | {m['load_on_strain_pct']:.3f} % | "
+                       f"{m['xi_deficit_max']:.4f} | {m['t_ad_s']:.2f} s |")
+            continue
+        t, sig, te = sim.truth_temp_c, sim.truth_stress_mpa, ob["t_est_c"]
+        i0, i1 = lo[0], lo[-1]
+        start = int(np.searchsorted(sim.t_s, m["stress_change_t_s"]))
+        i2 = min(i1 + 50, len(t) - 1)
+        err = (te[i1] - t[i1]) - (te[start - 1] - t[start - 1])
+        u = t - b * sig
+        out.append(f"| {run.spec.trial} | {(i0 - start) * 0.04:.2f} s | {-err:+.1f} C | {u[i1] - u[start - 1]:+.1f} C "
+                   f"| {u[i2] - u[start - 1]:+.1f} C | {m['load_on_strain_pct']:.3f} % | {m['xi_deficit_max']:.4f} "
+                   f"| {m['t_ad_s']:.2f} s |")
     return out
 
 
@@ -140,6 +225,12 @@ def holds(cfg, seed: int) -> list[str]:
 
 def main(argv: list[str]) -> int:
     cfg = load_config()
+    if argv[:1] == ["--load-on"]:
+        seed, trials = int(argv[1]), int(argv[2]) if len(argv) > 2 else 6
+        print(f"**A load going on, C/l2h trials of campaign seed {seed}** (eps > 0: the wire ended hotter than "
+              "T-tilde):\n")
+        print("\n".join(load_on_trials(cfg, seed, trials)))
+        return 0
     if argv[:1] == ["--holds"]:
         seed = int(argv[1])
         print(f"**Held wires** (condition A, campaign seed {seed}, trial 0 of each setting):\n")
@@ -147,6 +238,8 @@ def main(argv: list[str]) -> int:
         return 0
     print("**SV floor** (plant.phase and plant.strain of the default config):\n")
     print("\n".join(sv_floor(cfg)))
+    print("\n**A load going on** (C/l2h, from the model and the controller's detector):\n")
+    print("\n".join(load_on_band(cfg)))
     print("\n**Spread of setting means from the 40 ms period alone** (24 settings, every trial one "
           "period count or the next with probability p):\n")
     print("\n".join(spread_floor()))

@@ -415,6 +415,10 @@ class ControllerPrimingV2Config(Section):
     noise_margin_c: float
     inner_pole: float
     coldest_ambient_c: float
+    load_on_strain_pct: float
+    strain_per_xi_pct: float
+    clamp_offset_c: float
+    wire_conductivity_w_mk: float
 
 
 @_section

@@ -59,6 +59,7 @@ from smad.control.base import Command, State, Transition
 from smad.control.common import PeakDetector
 from smad.control.inner import InnerLoop
 from smad.control.priming import PrimingController
+from smad.plant.hysteresis import branch_xi
 
 # enum members bound once: State.X goes through EnumType's __getattr__ hook, ~1 us a lookup on 3.11
 _MAINTAIN = State.MAINTAIN
@@ -92,6 +93,27 @@ class PrimingV2Controller(PrimingController):
         self.noise_margin_c = float(v2["noise_margin_c"])
         self.inner_pole = float(v2["inner_pole"])
         self.coldest_ambient_c = float(v2["coldest_ambient_c"])
+        self.load_on_strain_pct = float(v2["load_on_strain_pct"])
+        self.strain_per_xi_pct = float(v2["strain_per_xi_pct"])
+        if not (self.load_on_strain_pct > 0.0 and self.strain_per_xi_pct > 0.0):
+            raise ValueError("controller.priming_v2: load_on_strain_pct and strain_per_xi_pct must be > 0, got "
+                             f"{self.load_on_strain_pct}, {self.strain_per_xi_pct}")
+        phase = cfg["controller"]["model"]["phase"]
+        self.cooling_shift_c = float(phase["cooling_shift_c"])
+        self.cooling_b_c_per_mpa = float(phase["cooling_b_c_per_mpa"])
+        self.load_on_slope_c_mpa = self.model.b_c_per_mpa
+        self.clamp_offset_c = float(v2["clamp_offset_c"])
+        self.wire_conductivity_w_mk = float(v2["wire_conductivity_w_mk"])
+        if not self.wire_conductivity_w_mk > 0.0:
+            raise ValueError("controller.priming_v2.wire_conductivity_w_mk must be > 0, got "
+                             f"{self.wire_conductivity_w_mk}")
+        mw = cfg["controller"]["model"]["wire"]
+        fin_m = math.sqrt(4.0 * float(cfg["controller"]["model"]["convection_h_w_m2c"])
+                          / (self.wire_conductivity_w_mk * float(mw["diameter_m"])))
+        # a wire held by clamps at T_c: its temperature reaches the far field over 1/m from each end
+        # (the fin solution; m L >> 1), so its mean, which R reads, lies 2/(m L)·(T − T_c) below
+        # its middle
+        self.clamp_fraction = min(1.0, 2.0 / (fin_m * float(mw["length_m"])))
         for key, value in (("observer_tau_s", self.observer_tau_s), ("cusum_alarm_fall_c", self.cusum_alarm_fall_c),
                            ("cusum_alarm_rise_c", self.cusum_alarm_rise_c),
                            ("reprime_rate_c_s", self.reprime_rate_c_s), ("cool_max_s", self.cool_max_s),
@@ -248,8 +270,17 @@ class PrimingV2Controller(PrimingController):
         self._reset_rise_run()
         # the detector's drift and the buffer it implies, for this hold's distance from ambient
         self.drift_c = self._drift_for_hold_c()
-        self.t_buffer_c = self._buffer_c(self.drift_c)
+        self.t_buffer_c = self._buffer_c(self.drift_c) + self._clamp_margin_c()
         self.t_ref_c = self._hold_c()
+
+    def _clamp_margin_c(self) -> float:
+        """How much hotter than the R-weighted mean the middle of a clamped wire runs at the hold:
+        clamp_fraction·(T_hold − T_clamp), T_clamp = T_amb + clamp_offset_c (NaN: no clamp model,
+        the lumped wire). The middle reaches its resume point first (docs/priming-v2.md)."""
+        if not math.isfinite(self.clamp_offset_c):
+            return 0.0
+        excess_c = self.t_peak_c - self.t_buffer_nominal_c - (self.tamb_c + self.clamp_offset_c)
+        return self.clamp_fraction * excess_c if math.isfinite(excess_c) and excess_c > 0.0 else 0.0
 
     def _hold_c(self) -> float:
         """T_ref of the hold: T_buffer below the peak found (moved with σ̂ by a load going on)."""
@@ -397,6 +428,7 @@ class PrimingV2Controller(PrimingController):
         self._load_on_ref_c = self._rise_base_e
         # this record's ON estimate as if the run's corrections before it had not been made
         on_c = self.t_on_c - (self._rise_corr_c - self._own_correction_c)
+        self.load_on_slope_c_mpa = self._load_on_slope()
         self._set_phase(LOAD_ON, k, transitions, "load going on: hold moved up with the stress")
         self._follow_stress(on_c)
         self._reset_rise_run()
@@ -429,6 +461,37 @@ class PrimingV2Controller(PrimingController):
         self.t_ref_c = self._hold_c()
         return moved_c
 
+    def _load_on_slope(self) -> float:
+        """°C of hold per MPa of σ̂ while a load goes on: the middle of what the model allows.
+
+        σ̂ is read from R, so an error ε of the open-loop T̃ while the load moves (R cannot tell it
+        from stress) reads as ε/κ of stress (κ = frozen_temp_per_stress) and ends the hold at
+        Δu = (1 + s/κ)·ε − (b − s)·Δσ in u = T − bσ. Δu must stay below T_buffer (the hold's distance
+        to the point where it would resume transforming) and above −U_s, the fall along the model's
+        cooling minor branch from this hold that re-forms load_on_strain_pct of strain. The slope that
+        leaves the same ε either way is s = b − (T_buffer − U_s)/(2Δσ), Δσ the design load change
+        (docs/priming-v2.md, "Out of sample"; docs/priming_v2_limits.py prints the numbers)."""
+        m = self.model
+        a, b, c = m.a_per_c, m.b_c_per_mpa, m.c_c
+        sigma = self.stress_est_mpa
+        u_r = self.t_peak_c - b * sigma
+        if not math.isfinite(u_r):
+            return b
+        xi_r = 1.0 / (1.0 + math.exp(min(a * (u_r - c), 60.0)))
+        off = self.cooling_shift_c + (b - self.cooling_b_c_per_mpa) * sigma
+        u_h = u_r - self.t_buffer_c
+        xi_h = branch_xi(u_h, u_r, xi_r, -math.inf, 1.0, a, c, off)
+        budget = self.load_on_strain_pct / self.strain_per_xi_pct
+        lo, hi = 0.0, 60.0
+        for _ in range(40):        # U_s by bisection: ξ rises monotonically as the wire cools
+            mid = 0.5 * (lo + hi)
+            if branch_xi(u_h - mid, u_r, xi_r, -math.inf, 1.0, a, c, off) - xi_h < budget:
+                lo = mid
+            else:
+                hi = mid
+        slope = b - (self.t_buffer_c - lo) / (2.0 * self.load_step_mpa)
+        return min(max(slope, 0.0), b)
+
     def _temp_per_mpa(self) -> float:
         return self.inverse.frozen_temp_per_stress(self.xi_est)
 
@@ -437,11 +500,8 @@ class PrimingV2Controller(PrimingController):
         # not clipped to the design range: the thermometer needs the stress its reading implies (the
         # anchor's σ̂ carries the detected peak's offset), and LOAD_ON's bookkeeping assumes σ̂ moved
         new = max(stress_mpa, 0.0)
-        # Moved along the Clausius–Clapeyron b: the held wire's fraction follows u = T − bσ on both
-        # branches, so keeping u is what keeps it from re-forming martensite. (Along the model's f,
-        # ≈ 0.17 °C/MPa, the hold ended ≈ 3 °C lower in u after a 176 MPa rise; the wire re-formed
-        # ~0.01 more of ξ and was held further from its resume point: tuning seed 6, C/l2h.)
-        self.t_peak_c += self.model.b_c_per_mpa * (new - self.stress_est_mpa)
+        # Moved along load_on_slope_c_mpa (_load_on_slope: a little below the Clausius–Clapeyron b)
+        self.t_peak_c += self.load_on_slope_c_mpa * (new - self.stress_est_mpa)
         self.stress_est_mpa = new
 
     def _open_loop_duty(self) -> float | None:

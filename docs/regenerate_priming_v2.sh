@@ -7,11 +7,12 @@
 #       registered controller on the same seeds, seed 0, on the play plant its settings were
 #       chosen on. CSV and figures go to runs/v2.
 #   docs/regenerate_priming_v2.sh oos [TRIALS [REPORT_TRIALS]]
-#       the out-of-sample table ("Out of sample (issue 13)"): tuning seed 6 and report seeds 10, 11 on
-#       the madill-wang default (REPORT_TRIALS per setting, default 21: 504 v2 trials a seed), segmented
-#       wires and minor-loop parameters that differ from the controller's model (TRIALS per setting,
-#       default 6, as the tuning seed), printed as markdown, then what limits each goal
-#       (docs/priming_v2_limits.py on the same campaigns).
+#       the out-of-sample table ("Out of sample (issue 13)"): tuning seed 7 (TRIALS per setting) and
+#       seed 7 with 9 segments and clamps -40 C (3 per setting), report seeds 12, 13 on the madill-wang
+#       default (REPORT_TRIALS per setting, default 21: 504 v2 trials a seed), segmented wires (the
+#       controller told the clamps' offset) and minor-loop parameters that differ from the
+#       controller's model (TRIALS per setting, default 6), printed as markdown, then what limits each
+#       goal (docs/priming_v2_limits.py on the same campaigns, and the tuning seed's load-on trials).
 set -eu
 cd "$(dirname "$0")/.."
 SMAD="${SMAD:-.venv/bin/smad}"
@@ -23,17 +24,26 @@ if [ "${1:-}" = "oos" ]; then
         nice -n 19 "$SMAD" sim campaign --condition A,B,C,R --controller "$ctl" --trials "$n" --seed "$seed" \
             --set plant.hysteresis=madill-wang --set controller.psi_branch=minor-loops "$@" \
             --no-progress --no-plots --out "runs/oos-$name" >/dev/null; }
-    run tune6 6 priming-v2,priming "$n_tune"
-    run rep10 10 priming-v2 "$n_report"
-    run rep11 11 priming-v2 "$n_report"
-    run seg3 10 priming-v2 "$n_tune" --set plant.segments=3 --set plant.clamps.temp_offset_c=-5
-    run seg9 11 priming-v2 "$n_tune" --set plant.segments=9 --set plant.clamps.temp_offset_c=-40
-    run ml10 10 priming-v2 "$n_tune" --set plant.phase.cooling_shift_c=25 --set plant.phase.cooling_b_c_per_mpa=0.17
-    "$PY" docs/priming_v2_out_of_sample.py "tuning: seed 6=runs/oos-tune6" "seed 10=runs/oos-rep10" \
-        "seed 11=runs/oos-rep11" "seed 10, 3 segments, clamps -5 C=runs/oos-seg3" \
-        "seed 11, 9 segments, clamps -40 C=runs/oos-seg9" "seed 10, cooling shift 25 C, b_cool 0.17=runs/oos-ml10"
+    # tuning set (issue 13, third pass): seed 7 and seed 7 with 9 segments, clamps -40 C
+    run tune7 7 priming-v2,priming "$n_tune"
+    run tune7seg9 7 priming-v2 3 --set plant.segments=9 --set plant.clamps.temp_offset_c=-40 \
+        --set controller.priming_v2.clamp_offset_c=-40
+    # report set: seeds 12 and 13, never used for priming-v2 before; settings frozen before they ran
+    run rep12 12 priming-v2,priming "$n_report"
+    run rep13 13 priming-v2 "$n_report"
+    run seg3 12 priming-v2 "$n_tune" --set plant.segments=3 --set plant.clamps.temp_offset_c=-5 \
+        --set controller.priming_v2.clamp_offset_c=-5
+    run seg9 13 priming-v2 "$n_tune" --set plant.segments=9 --set plant.clamps.temp_offset_c=-40 \
+        --set controller.priming_v2.clamp_offset_c=-40
+    run ml12 12 priming-v2 "$n_tune" --set plant.phase.cooling_shift_c=25 --set plant.phase.cooling_b_c_per_mpa=0.17
+    "$PY" docs/priming_v2_out_of_sample.py "tuning: seed 7=runs/oos-tune7" \
+        "tuning: seed 7, 9 segments, clamps -40 C=runs/oos-tune7seg9" "seed 12=runs/oos-rep12" \
+        "seed 13=runs/oos-rep13" "seed 12, 3 segments, clamps -5 C=runs/oos-seg3" \
+        "seed 13, 9 segments, clamps -40 C=runs/oos-seg9" "seed 12, cooling shift 25 C, b_cool 0.17=runs/oos-ml12"
     echo
-    exec "$PY" docs/priming_v2_limits.py runs/oos-rep10 runs/oos-rep11 runs/oos-seg3 runs/oos-seg9 runs/oos-ml10
+    "$PY" docs/priming_v2_limits.py runs/oos-rep12 runs/oos-rep13 runs/oos-seg3 runs/oos-seg9 runs/oos-ml12
+    echo
+    exec "$PY" docs/priming_v2_limits.py --load-on 7 12
 fi
 exec "$SMAD" sim campaign --condition A,B,C,R \
     --controller priming-v2,priming,no-priming,probing-half,probing-minus,probing-bangbang \

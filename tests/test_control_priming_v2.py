@@ -44,6 +44,42 @@ def test_t_buffer_and_k_e_are_derived_from_the_load_change_the_detector_and_the_
         make_controller(with_overrides(CFG, {"controller.priming_v2.cusum_drift_c": 10.0}), "priming-v2")
 
 
+def test_the_load_on_slope_is_the_middle_of_the_band_the_buffer_and_the_strain_budget_allow() -> None:
+    # s = b - (T_buffer - U_s) / (2 dsigma), U_s the fall from the hold along the cooling minor
+    # branch that re-forms load_on_strain_pct: below b by what the budget is narrower than the buffer
+    cfg = with_overrides(CFG, {"plant.hysteresis": "madill-wang", "controller.psi_branch": "minor-loops"})
+    ctl = make_controller(cfg, "priming-v2")
+    b = ctl.model.b_c_per_mpa
+    ctl.stress_est_mpa, ctl.t_buffer_c = 101.0, ctl.t_buffer_nominal_c
+    ctl.t_peak_c = ctl.inverse.t_peak_c(101.0)
+    slope = ctl._load_on_slope()
+    f_slope = (ctl.inverse.t_peak_c(277.0) - ctl.inverse.t_peak_c(101.0)) / 176.0
+    assert f_slope < slope < b
+    u_s = 2.0 * ctl.load_step_mpa * (slope - b) + ctl.t_buffer_c       # U_s the slope implies
+    assert 2.0 < u_s < ctl.t_buffer_c
+    # a wider buffer (a hold far above ambient) or a tighter strain budget moves it further below b
+    ctl.t_buffer_c += 1.5
+    assert ctl._load_on_slope() < slope
+    tight = make_controller(with_overrides(cfg, {"controller.priming_v2.load_on_strain_pct": 0.02}), "priming-v2")
+    tight.stress_est_mpa, tight.t_buffer_c, tight.t_peak_c = 101.0, tight.t_buffer_nominal_c, ctl.t_peak_c
+    assert tight._load_on_slope() < slope
+
+
+def test_clamps_colder_than_the_wire_widen_the_buffer_by_the_fin_solution() -> None:
+    lumped = make_controller(CFG, "priming-v2")
+    assert lumped._clamp_margin_c() == 0.0                 # NaN: no clamp model
+    ctl = make_controller(with_overrides(CFG, {"controller.priming_v2.clamp_offset_c": -40.0}), "priming-v2")
+    w = CFG["controller"]["model"]["wire"]
+    m = math.sqrt(4.0 * CFG["controller"]["model"]["convection_h_w_m2c"] / (18.0 * w["diameter_m"]))
+    assert ctl.clamp_fraction == pytest.approx(2.0 / (m * w["length_m"]))
+    ctl.t_peak_c, ctl.tamb_c = 127.0, -30.0
+    hold_minus_clamp = 127.0 - ctl.t_buffer_nominal_c + 70.0
+    assert ctl._clamp_margin_c() == pytest.approx(ctl.clamp_fraction * hold_minus_clamp)
+    assert 3.0 < ctl._clamp_margin_c() < 5.0               # ~2 % of ~190 °C
+    ctl.tamb_c = 30.0
+    assert ctl._clamp_margin_c() < 3.0                     # warmer clamps: less
+
+
 @pytest.mark.parametrize(("key", "value", "named"), [
     ("controller.priming_v2.observer_tau_s", 0.0, "observer_tau_s"),
     ("controller.priming_v2.inner_pole", 1.0, "inner_pole"),

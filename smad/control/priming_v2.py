@@ -28,8 +28,9 @@ What changes is how MAINTAIN knows where the wire is (thesis chapter 8; docs/pri
    at the new stress. A load going on (LOAD_ON) is the opposite case: more stress raises the
    transformation (Clausius–Clapeyron), so cooling would let the wire re-form martensite. The
    heat is kept: what the observer did about the rise is undone, σ̂ follows the thermometer at its
-   frozen-branch slope ((∂R/∂σ)/(∂R/∂T)) while the load moves, the hold moves up with σ̂ by b (so
-   u = T − bσ stays where it was), and the wire is held there without a new search (primed at the lighter load, it is
+   frozen-branch slope ((∂R/∂σ)/(∂R/∂T)) while the load moves, the hold moves up with σ̂ by a slope
+   just below b (so u = T − bσ stays about where it was; _load_on_slope derives it), and the wire
+   is held there without a new search (primed at the lighter load, it is
    already past the heavier load's peak fraction). The state stays MAINTAIN; the observable
    `phase_code` tells the sub-phase (0 hold, 1 cool, 2 search, 3 load-on) and every step is logged
    as a transition.
@@ -38,7 +39,9 @@ What changes is how MAINTAIN knows where the wire is (thesis chapter 8; docs/pri
    the distance the peak moves toward the wire before the heat is cut: Δσ(t) is the fastest load
    change to survive (a raised cosine of load_step_mpa over load_step_s) and t_cut the period after
    this controller's own CUSUM flags it (computed from cusum_drift_c/cusum_alarm_fall_c, so a
-   less sensitive detector gets a wider buffer). It is counted from the peak record; the wire's
+   less sensitive detector gets a wider buffer), plus, for a wire between clamps colder than itself
+   (clamp_offset_c), how much hotter its middle runs than the mean R reads. It is counted from the
+   peak record; the wire's
    resume point (the hottest u = T − bσ it reached) lies 0-3 °C above that. K_e follows from the
    inner loop's closed-loop pole `inner_pole` (0 = deadbeat); the actuation ramp's power is checked
    against P_max.

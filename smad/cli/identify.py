@@ -301,6 +301,9 @@ def _phase_cmd(args: argparse.Namespace) -> int:
         f"phase fraction (5.3.2) from {len(result.normalised)} steady points, h = {h:.2f} ({h_source}) -> {calib}",
         f"  a = {result.a_per_c:.5f} /C (+-{result.stderr[0]:.5f}), b = {result.b_c_per_mpa:.5f} C/MPa "
         f"(+-{result.stderr[1]:.5f}), c = {result.c_c:.3f} C (+-{result.stderr[2]:.3f})",
+        f"  where the data are: c + b sigma = {result.branch_at_mean_stress()[0]:.3f} C "
+        f"(+-{result.branch_at_mean_stress()[1]:.3f}) at the plan's mean stress {result.mean_stress_mpa:.1f} MPa; "
+        f"correlation of b and c {result.correlation_b_c():+.2f}",
         f"  normalised residual RMS {result.residual_rms:.4f}; figure {png}",
     ]
     if result.note:

@@ -241,6 +241,7 @@ class PathModel:
 class BranchFit:
     params: np.ndarray
     stderr: np.ndarray
+    cov: np.ndarray               # of params (the plateaus solved out), from the Jacobian at the fit
     xi: np.ndarray                # per trial, predicted mean ξ at the fit
     normalised: np.ndarray        # per trial, 1 − ξ from the displacement against the fitted plateaus
     plateaus_mm: list[tuple[float, float]]
@@ -293,11 +294,12 @@ def fit_branch(
         cov = np.linalg.inv(jac.T @ jac) * sigma2
         stderr = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     except np.linalg.LinAlgError:
+        cov = np.full((len(fit.x), len(fit.x)), np.nan)
         stderr = np.full(len(fit.x), np.nan)
     lo = np.array([plateaus[list(sets).index(s)][0] for s in holds.set_index])
     hi = np.array([plateaus[list(sets).index(s)][1] for s in holds.set_index])
     normalised = (d - lo) / (hi - lo)
-    return BranchFit(params=fit.x, stderr=stderr, xi=xi, normalised=normalised, plateaus_mm=plateaus,
+    return BranchFit(params=fit.x, stderr=stderr, cov=cov, xi=xi, normalised=normalised, plateaus_mm=plateaus,
                      residual_rms=float(np.sqrt(np.mean((normalised - (1.0 - xi)) ** 2))))
 
 

@@ -60,6 +60,27 @@ class PhaseResult:
     wander: Wander | None = None                # paths: the identified temperature wander
     steady_start: tuple[float, float, float] | None = None   # paths: a, b, c of the steady fit it started from
     note: str = ""                              # what the fit could not do as designed (no wander seen)
+    cov: np.ndarray | None = None               # of (a, b, c)
+
+    @property
+    def mean_stress_mpa(self) -> float:
+        """The plan's mean stress over its trials: where the data pin the branch down best."""
+        return float(np.mean(self.points.stress_mpa))
+
+    def branch_at_mean_stress(self) -> tuple[float, float]:
+        """c + b σ̄ (the branch's midpoint where the data are) and its standard error; c is its
+        extrapolation to σ = 0 and carries b's error times σ̄ (their correlation is reported)."""
+        s = self.mean_stress_mpa
+        value = self.c_c + self.b_c_per_mpa * s
+        if self.cov is None:
+            return value, float("nan")
+        g = np.array([0.0, s, 1.0])
+        return value, float(np.sqrt(max(0.0, g @ self.cov @ g)))
+
+    def correlation_b_c(self) -> float:
+        if self.cov is None:
+            return float("nan")
+        return float(self.cov[1, 2] / np.sqrt(self.cov[1, 1] * self.cov[2, 2]))
 
     def to_json(self) -> dict:
         extra: dict = {"estimator": self.estimator}
@@ -78,6 +99,9 @@ class PhaseResult:
             ],
             "normalised_residual_rms": self.residual_rms,
             "points": len(self.normalised),
+            "branch_at_mean_stress": dict(zip(("stress_mpa", "c_plus_b_sigma_c", "stderr_c"),
+                                              (self.mean_stress_mpa, *self.branch_at_mean_stress()), strict=True)),
+            "correlation_b_c": self.correlation_b_c(),
         }
 
 
@@ -120,6 +144,7 @@ def fit_phase(points: SteadyPoints) -> PhaseResult:
     popt, pcov = curve_fit(model, np.zeros(len(set_of)), points.displacement_mm, p0=p0, maxfev=20000)
     a, b, c = (float(v) for v in popt[:3])
     perr = np.sqrt(np.clip(np.diag(pcov)[:3], 0.0, None))
+    cov3 = np.asarray(pcov)[:3, :3]
     pl = np.asarray(popt[3:]).reshape(-1, 2)
     lo, hi = pl[set_of, 0], pl[set_of, 1]
     normalised = (points.displacement_mm - lo) / (hi - lo)
@@ -127,7 +152,7 @@ def fit_phase(points: SteadyPoints) -> PhaseResult:
     return PhaseResult(
         a_per_c=a, b_c_per_mpa=b, c_c=c, stderr=(float(perr[0]), float(perr[1]), float(perr[2])),
         stresses_mpa=stresses, plateaus_mm=[(float(x), float(y)) for x, y in pl],
-        normalised=normalised, points=points, residual_rms=float(np.sqrt(np.mean(resid**2))),
+        normalised=normalised, points=points, residual_rms=float(np.sqrt(np.mean(resid**2))), cov=cov3,
     )
 
 
@@ -203,7 +228,7 @@ def fit_phase_paths(
         a_per_c=a, b_c_per_mpa=b, c_c=c, stderr=tuple(float(v) for v in fit.stderr),
         stresses_mpa=start.stresses_mpa, plateaus_mm=fit.plateaus_mm, normalised=fit.normalised,
         points=start.points, residual_rms=fit.residual_rms, estimator="paths", branch_model=branch_model,
-        wander=wander, steady_start=(a0, b0, c0), note=note,
+        wander=wander, steady_start=(a0, b0, c0), note=note, cov=fit.cov,
     )
 
 

@@ -304,3 +304,44 @@ def test_a_hotter_wander_transforms_more_on_heating_and_less_on_cooling() -> Non
         # the estimate peaks at 91 C at 89 MPa: u = 91 - 17.2, on the heating branch's lower shoulder
         xi[sign] = paths.mean_xi("madill-wang", rows, 0.07268, 0.1932, 80.0, off)[0]
     assert xi[1.0] < xi[0.0] < xi[-1.0]
+
+
+def test_feedback_on_a_draw_is_the_estimate_s_own_response() -> None:
+    """A wire whose power falls with its R (P = V²/R(T)): the estimate T̂, driven by that power with one
+    h, moves against the wire's deviation δ = T − T̂ when h fluctuates; the path a draw of δ must give is
+    the no-wander estimate plus δ and that response (holds.with_feedback), not plus δ alone."""
+    from smad.identify.holds import with_feedback
+
+    heat_j_c, conductance, tamb, v2 = 0.043, 0.0296, -30.0, 20.0
+    r0, dr_dt = 5.0, 0.006
+    dt, period, n = 1e-3, 0.04, 1500
+    sub = round(period / dt)
+    t = np.arange(n * sub) * dt
+    x = np.where(t > 20.0, -0.04, 0.0) + np.where(t > 40.0, 0.07, 0.0)   # h steps: down 4 %, then up
+    temp = np.empty(n)
+    est = np.empty(n)
+    quiet = np.empty(n)
+    tw = te = tq = tamb + 150.0
+
+    def power(tc: float) -> float:
+        return v2 / (r0 + dr_dt * (tc - tamb))
+
+    for k in range(n):
+        for j in range(sub):
+            p = power(tw)                       # measured: at the wire's own temperature
+            tw += dt * (p - conductance * (1.0 + x[k * sub + j]) * (tw - tamb)) / heat_j_c
+            te += dt * (p - conductance * (te - tamb)) / heat_j_c
+            tq += dt * (power(tq) - conductance * (tq - tamb)) / heat_j_c
+        temp[k], est[k], quiet[k] = tw, te, tq
+    rise = est - tamb
+    w = (temp - est) / rise
+    r = r0 + dr_dt * (quiet[0] - tamb)
+    gain = (quiet[0] - tamb) * dr_dt / r
+    assert 0.1 < gain < 0.25
+    predicted = quiet + rise * with_feedback(w[None, :], gain, period, heat_j_c / conductance)[0]
+    plain = quiet + rise * w
+    # at 4 % and 7 % steps of h the deviation is 5-10 °C; the draw with the feedback is within ~0.1 °C
+    # of the wire (0.11 here), the draw alone is off by its g share (0.54)
+    assert np.max(np.abs(predicted - temp)) < 0.15
+    assert np.max(np.abs(plain - temp)) > 0.4
+    assert np.array_equal(with_feedback(w, 0.0, period, 1.45), w)

@@ -289,7 +289,8 @@ def _phase_cmd(args: argparse.Namespace) -> int:
     from smad.identify.store import now_utc
 
     cfg, directory, calib, _, h, h_source = _fit_inputs(args)
-    result = fits.phase_fit(directory, cfg, h, args.steady_s, args.power_model, args.estimator, args.branch_model)
+    result = fits.phase_fit(directory, cfg, h, args.steady_s, args.power_model, args.estimator, args.branch_model,
+                            feedback=args.feedback)
     how = (f"{result.estimator} estimator" + (f", {result.branch_model} branches" if result.estimator == "paths"
                                               else ""))
     note = (f"phase ({now_utc()}, {directory}): a={result.a_per_c:.5f} b={result.b_c_per_mpa:.5f} "
@@ -343,7 +344,8 @@ def _cooling_cmd(args: argparse.Namespace) -> int:
         ph = cfg["controller"]["model"]["phase"]
         abc = (float(ph["a_per_c"]), float(ph["b_c_per_mpa"]), float(ph["c_c"]))
         abc_source = "the config's controller model"
-    result = fits.cooling_fit(directory, cfg, h, abc, args.steady_s, args.power_model, args.branch_model)
+    result = fits.cooling_fit(directory, cfg, h, abc, args.steady_s, args.power_model, args.branch_model,
+                              feedback=args.feedback)
     note = (f"cooling ({now_utc()}, {directory}): shift={result.cooling_shift_c:.3f} C "
             f"b_cool={result.cooling_b_c_per_mpa:.5f} C/MPa at h={h:.2f} ({h_source}), a,b,c ({abc_source}); "
             f"{result.branch_model} branches")
@@ -536,6 +538,10 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
         q.add_argument("--branch-model", choices=BRANCH_MODELS, default=None,
                        help="hysteresis the fit assumes between the branches: madill-wang (minor loops) or play; "
                             "default: the controller's (controller.psi_branch minor-loops: madill-wang, else play)")
+        q.add_argument("--feedback", action=argparse.BooleanOptionalAction, default=True,
+                       help="model T-hat's electrothermal feedback on each wander draw (default on: a hotter wire "
+                            "draws less power, and T-hat, computed from that power, drops with it; "
+                            "docs/identify.md); --no-feedback: the draws alone, as before")
 
     q = fit_parser("convection", "convection coefficient h: six-point refinement and direct fit (5.3.1)",
                    "Identify h per stress set and averaged; write controller.model.convection_h_w_m2c.")

@@ -23,7 +23,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from smad.identify.branches import BRANCH_MODELS
-from smad.identify.holds import PURE_MARGIN_C, REALISATIONS, Holds, PathModel, fit_branch, observed_wander
+from smad.identify.holds import (
+    PURE_MARGIN_C,
+    REALISATIONS,
+    Holds,
+    PathModel,
+    ResistanceSlopes,
+    electrothermal_gain,
+    fit_branch,
+    observed_wander,
+)
 from smad.identify.phase import _PURE_WIDTHS, fit_phase, steady_points_of, xi_heating
 from smad.identify.steady import SteadyPoints
 from smad.identify.wander import NO_WANDER, Wander
@@ -61,8 +70,9 @@ class CoolingResult:
 
 
 def fit_cooling(holds: Holds, branch_model: str, a_per_c: float, b_c_per_mpa: float, c_c: float, *,
-                realisations: int = REALISATIONS) -> CoolingResult:
-    """cooling_shift_c and cooling_b_c_per_mpa of a cooling plan's holds (see the module docstring)."""
+                realisations: int = REALISATIONS, slopes: ResistanceSlopes | None = None) -> CoolingResult:
+    """cooling_shift_c and cooling_b_c_per_mpa of a cooling plan's holds (see the module docstring);
+    slopes: the electrothermal feedback on T̂ each draw carries (as fit_phase_paths)."""
     if branch_model not in BRANCH_MODELS:
         raise ValueError(f"branch model {branch_model!r} is not one of {BRANCH_MODELS}")
     a, b, c = a_per_c, b_c_per_mpa, c_c
@@ -87,7 +97,8 @@ def fit_cooling(holds: Holds, branch_model: str, a_per_c: float, b_c_per_mpa: fl
             normalised=start.normalised, points=cold, residual_rms=start.residual_rms, branch_model=branch_model,
             wander=NO_WANDER, steady_start=(shift0, bc0), note=f"{exc}; this is the steady fit (no wander modelled)",
         )
-    paths = PathModel.build(holds, wander, observed, realisations)
+    gain = None if slopes is None else electrothermal_gain(holds, 1.0 - start.normalised, slopes)
+    paths = PathModel.build(holds, wander, observed, realisations, gain)
     rows = np.flatnonzero(np.abs(start.a_per_c * u_cool) < _PURE_WIDTHS + start.a_per_c * 2.0 * PURE_MARGIN_C)
 
     def predict(p: np.ndarray) -> np.ndarray:

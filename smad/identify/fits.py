@@ -16,7 +16,7 @@ from smad.config import as_config
 from smad.identify.bridge import BridgeResult, fit_bridge
 from smad.identify.convection import ConvectionResult, ConvectionSettings, fit_convection
 from smad.identify.cooling import CoolingResult, fit_cooling
-from smad.identify.holds import holds_of
+from smad.identify.holds import ResistanceSlopes, holds_of
 from smad.identify.model import PROCESSING_CALIBRATION_KEYS
 from smad.identify.phase import ESTIMATORS, PhaseResult, fit_phase, fit_phase_paths
 from smad.identify.resistance_fit import ResistanceResult, fit_resistance
@@ -63,6 +63,15 @@ def convection_fit(
                           settings or ConvectionSettings(), power_model)
 
 
+def resistance_slopes(cfg: Mapping[str, Any], thermal: ThermalModel) -> ResistanceSlopes:
+    """dR/dT of both phases from the controller's R model (scaled to its wire), R_o from the records'
+    processor: what the electrothermal feedback on T̂ needs (holds.electrothermal_gain)."""
+    model_cfg = as_config(cfg).controller.model
+    wire = WireModel.from_config(model_cfg)
+    return ResistanceSlopes(wire.resistance_scale * wire.drm_dt_ohm_c, wire.resistance_scale * wire.dra_dt_ohm_c,
+                            thermal.sense_ohm)
+
+
 def default_branch_model(cfg: Mapping[str, Any]) -> str:
     """The branch model the controller believes: minor loops (psi_branch: minor-loops) or play."""
     return "madill-wang" if as_config(cfg).controller.psi_branch == "minor-loops" else "play"
@@ -71,6 +80,7 @@ def default_branch_model(cfg: Mapping[str, Any]) -> str:
 def phase_fit(
     directory: str | Path, cfg: Mapping[str, Any], h_w_m2c: float, steady_s: float = 10.0,
     power_model: str = "sense-corrected", estimator: str = "paths", branch_model: str | None = None,
+    feedback: bool = True,
 ) -> PhaseResult:
     """a, b, c from a resistance data set; `paths` models the hold's path and the temperature
     wander along the branch model (default: the controller's, default_branch_model), `steady` is
@@ -84,7 +94,8 @@ def phase_fit(
         raise ValueError(f"phase estimator {estimator!r} is not one of {ESTIMATORS}")
     phase = as_config(cfg).controller.model.phase
     return fit_phase_paths(holds_of(trials, thermal, h_w_m2c, steady_s), branch_model or default_branch_model(cfg),
-                           float(phase.cooling_shift_c), float(phase.cooling_b_c_per_mpa))
+                           float(phase.cooling_shift_c), float(phase.cooling_b_c_per_mpa),
+                           slopes=resistance_slopes(cfg, thermal) if feedback else None)
 
 
 def resistance_fit(
@@ -105,13 +116,16 @@ def resistance_fit(
 def cooling_fit(
     directory: str | Path, cfg: Mapping[str, Any], h_w_m2c: float, abc: tuple[float, float, float],
     steady_s: float = 10.0, power_model: str = "sense-corrected", branch_model: str | None = None,
+    feedback: bool = True,
 ) -> CoolingResult:
     """cooling_shift_c, cooling_b_c_per_mpa from a cooling data set, the heating branch a, b, c fixed."""
     data = open_dataset(directory, "cooling")
     trials = resistance_trials(data)
     preheat_s = float(data.manifest["plan"].get("preheat_s", 0.0))
-    holds = holds_of(trials, thermal_model(data, cfg, power_model), h_w_m2c, steady_s, settle_from_s=preheat_s)
-    return fit_cooling(holds, branch_model or default_branch_model(cfg), *abc)
+    thermal = thermal_model(data, cfg, power_model)
+    holds = holds_of(trials, thermal, h_w_m2c, steady_s, settle_from_s=preheat_s)
+    return fit_cooling(holds, branch_model or default_branch_model(cfg), *abc,
+                       slopes=resistance_slopes(cfg, thermal) if feedback else None)
 
 
 # ------------------------------------------------------------------------------- overlays
@@ -171,6 +185,7 @@ __all__ = [
     "recorded_processing",
     "resistance_fit",
     "resistance_overlay",
+    "resistance_slopes",
     "steady_all",
     "thermal_model",
 ]

@@ -11,6 +11,7 @@ every candidate (variable projection), so the optimiser only sees the branch par
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -18,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import uniform_filter1d
 from scipy.optimize import least_squares
+from scipy.signal import lfilter
 
 from smad.identify.branches import mean_xi
 from smad.identify.store import ResistanceTrial, group_sets
@@ -157,6 +159,42 @@ def _augmented(paths: np.ndarray, first: int) -> np.ndarray:
     return out
 
 
+@dataclass(frozen=True)
+class ResistanceSlopes:
+    """What the electrothermal feedback on T̂ needs of the R model: dR/dT of martensite and of
+    austenite at a fixed fraction, and the sense resistor inside the V_s measurement (the
+    controller's model; docs/identify.md)."""
+
+    dr_dt_martensite_ohm_c: float
+    dr_dt_austenite_ohm_c: float
+    sense_ohm: float
+
+
+def electrothermal_gain(holds: Holds, xi: np.ndarray, slopes: ResistanceSlopes) -> np.ndarray:
+    """Per hold, how far T̂ itself moves against the wire's deviation δ = T − T̂, per unit δ, in
+    steady state: T̂ is (5.9) driven by the measured power V_s² R/(R_o + R)², and R follows the true
+    temperature (dR/dT at the hold's fraction ξ), so a hotter wire draws less power and T̂ drops by
+    g δ (through the wire's lag), g = rise · (R − R_o)/(R (R_o + R)) · dR/dT. 0.03-0.14 on the thesis
+    plan: the true wire's T = T̂ + δ carries its own share, a draw of another hold's wander does not."""
+    r = holds.steady_mean(holds.resistance_ohm)
+    rise = holds.steady_mean(holds.on_mid_c - holds.tamb_c)
+    x = np.clip(np.nan_to_num(xi, nan=1.0), 0.0, 1.0)
+    dr_dt = x * slopes.dr_dt_martensite_ohm_c + (1.0 - x) * slopes.dr_dt_austenite_ohm_c
+    ro = slopes.sense_ohm
+    g = rise * (r - ro) / (r * (ro + r)) * dr_dt
+    return np.where(np.isfinite(g), np.clip(g, 0.0, 1.0), 0.0)
+
+
+def with_feedback(w: np.ndarray, gain: float, period_s: float, wire_tau_s: float) -> np.ndarray:
+    """Draws w of the deviation plus T̂'s response to them: θ' = −(θ + g (δ + θ))/τ_w (relative to the
+    rise), so the path a draw gives is T̂ + (w + θ) rise, as the wire's own would be."""
+    if gain <= 0.0:
+        return w
+    alpha = math.exp(-period_s / wire_tau_s)
+    pole = alpha - (1.0 - alpha) * gain
+    return w + lfilter([0.0, -(1.0 - alpha) * gain], [1.0, -pole], w, axis=-1)
+
+
 BLOCK_PERIODS = 5           # madill-wang paths: each 0.2 s block's hottest ON end, then its coldest period end
 
 
@@ -180,11 +218,12 @@ class PathModel:
 
     @classmethod
     def build(cls, holds: Holds, wander: Wander, observed: np.ndarray | None = None,
-              realisations: int = REALISATIONS) -> PathModel:
+              realisations: int = REALISATIONS, gain: np.ndarray | None = None) -> PathModel:
         """observed: paths of the relative deviation w = (T − T̂)/(T̂ − T_amb) seen in pure-phase
         holds (observed_wander), used as the draws of every trial (the `realisations` with the
         largest rise); None: draws of the fitted `wander` (h's fluctuation x through the wire's lag,
-        y), as w = 1/(1 + y) − 1 (T − T_amb ∝ 1/h)."""
+        y), as w = 1/(1 + y) − 1 (T − T_amb ∝ 1/h). gain: per trial, the electrothermal feedback on
+        T̂ (electrothermal_gain), applied to every draw; None: none."""
         k = realisations if wander.relative_std > 0.0 else 0
         if observed is not None:
             observed = observed[:realisations]
@@ -201,6 +240,8 @@ class PathModel:
                 else:
                     y = wander.realisations(k, n, holds.period_s, WANDER_SEED + i)
                     w = 1.0 / (1.0 + y) - 1.0
+                if gain is not None:
+                    w = with_feedback(w, float(gain[i]), holds.period_s, holds.wire_tau_s)
                 # w is the deviation over the rise R saw (the ON samples'): the deviation itself moves
                 # with τ_w, so it is the same at the period's hottest and coldest instants
                 dev = (holds.on_mid_c[i] - amb) * w
@@ -304,5 +345,6 @@ def fit_branch(
 
 
 __all__ = [
-    "PURE_MARGIN_C", "REALISATIONS", "BranchFit", "Holds", "PathModel", "fit_branch", "holds_of", "observed_wander",
+    "PURE_MARGIN_C", "REALISATIONS", "BranchFit", "Holds", "PathModel", "ResistanceSlopes", "electrothermal_gain",
+    "fit_branch", "holds_of", "observed_wander", "with_feedback",
 ]

@@ -34,7 +34,7 @@ from scipy.optimize import curve_fit
 
 from smad.identify.branches import BRANCH_MODELS
 from smad.identify.choices import ESTIMATORS
-from smad.identify.holds import Holds, PathModel, fit_branch, observed_wander
+from smad.identify.holds import Holds, PathModel, ResistanceSlopes, electrothermal_gain, fit_branch, observed_wander
 from smad.identify.steady import SteadyPoints
 from smad.identify.wander import NO_WANDER, Wander
 
@@ -177,13 +177,15 @@ def pure_regions(u_c: np.ndarray, a: float, c: float, margin_c: float) -> tuple[
 
 def fit_phase_paths(
     holds: Holds, branch_model: str, cooling_shift_c: float, cooling_b_c_per_mpa: float, *,
-    realisations: int | None = None, wander: Wander | None = None,
+    realisations: int | None = None, wander: Wander | None = None, slopes: ResistanceSlopes | None = None,
 ) -> PhaseResult:
     """a, b, c with each trial predicted along its path (see the module docstring).
 
     The cooling branch (shift, slope) is what the madill-wang minor loops under the hottest
     excursion follow; it comes from the controller's model (a cooling fit, or Flexinol's nominal
-    values). `wander` given: use it instead of identifying it (NO_WANDER: the estimated path alone)."""
+    values). `wander` given: use it instead of identifying it (NO_WANDER: the estimated path alone).
+    `slopes`: the R model's dR/dT for the electrothermal feedback on T̂ that each draw carries
+    (holds.electrothermal_gain, at each hold's fraction from its displacement); None: no feedback."""
     from smad.identify.holds import PURE_MARGIN_C, REALISATIONS
 
     if branch_model not in BRANCH_MODELS:
@@ -201,7 +203,8 @@ def fit_phase_paths(
             # hottest instant): keep that, and say so
             start.note = f"{exc}; this is the steady fit (no wander modelled)"
             return start
-    paths = PathModel.build(holds, wander, observed, REALISATIONS if realisations is None else realisations)
+    gain = None if slopes is None else electrothermal_gain(holds, 1.0 - start.normalised, slopes)
+    paths = PathModel.build(holds, wander, observed, REALISATIONS if realisations is None else realisations, gain)
     # trials far outside the transformation stay on a plateau whatever the candidate: ξ from u alone
     active = np.abs(a0 * (u_ss - c0)) < _PURE_WIDTHS + a0 * 2.0 * PURE_MARGIN_C
     rows = np.flatnonzero(active)

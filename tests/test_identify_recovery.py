@@ -62,6 +62,12 @@ def test_phase_fit_recovers_a_b_c_on_the_default_plant(truth: dict, tmp_path_fac
     assert got.c_c == pytest.approx(p.c_c, abs=1.0)
     assert got.b_c_per_mpa == pytest.approx(p.b_c_per_mpa, rel=0.05)
     assert got.a_per_c == pytest.approx(p.a_per_c, rel=0.1)
+    # where the data are (the plan's mean stress) the branch is pinned down better than c, its
+    # extrapolation to sigma = 0, which carries b's error times the lever arm (b and c anti-correlated)
+    branch, branch_err = got.branch_at_mean_stress()
+    assert branch == pytest.approx(p.c_c + p.b_c_per_mpa * got.mean_stress_mpa, abs=1.0)
+    assert branch_err < 0.6 * got.stderr[2]
+    assert got.correlation_b_c() < -0.7
     # the wander seen in the martensite holds is the plant's convection noise
     assert got.wander.relative_std == pytest.approx(as_config(truth).plant.convection_noise.relative_std, rel=0.15)
     # and the thesis's steady fit on the same data is the biased one the path fit replaces

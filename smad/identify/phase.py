@@ -34,7 +34,7 @@ from scipy.optimize import curve_fit
 
 from smad.identify.branches import BRANCH_MODELS
 from smad.identify.choices import ESTIMATORS
-from smad.identify.holds import Holds, PathModel, fit_branch, observed_wander
+from smad.identify.holds import Holds, PathModel, ResistanceSlopes, electrothermal_gain, fit_branch, observed_wander
 from smad.identify.steady import SteadyPoints
 from smad.identify.wander import NO_WANDER, Wander
 
@@ -60,6 +60,27 @@ class PhaseResult:
     wander: Wander | None = None                # paths: the identified temperature wander
     steady_start: tuple[float, float, float] | None = None   # paths: a, b, c of the steady fit it started from
     note: str = ""                              # what the fit could not do as designed (no wander seen)
+    cov: np.ndarray | None = None               # of (a, b, c)
+
+    @property
+    def mean_stress_mpa(self) -> float:
+        """The plan's mean stress over its trials: where the data pin the branch down best."""
+        return float(np.mean(self.points.stress_mpa))
+
+    def branch_at_mean_stress(self) -> tuple[float, float]:
+        """c + b σ̄ (the branch's midpoint where the data are) and its standard error; c is its
+        extrapolation to σ = 0 and carries b's error times σ̄ (their correlation is reported)."""
+        s = self.mean_stress_mpa
+        value = self.c_c + self.b_c_per_mpa * s
+        if self.cov is None:
+            return value, float("nan")
+        g = np.array([0.0, s, 1.0])
+        return value, float(np.sqrt(max(0.0, g @ self.cov @ g)))
+
+    def correlation_b_c(self) -> float:
+        if self.cov is None:
+            return float("nan")
+        return float(self.cov[1, 2] / np.sqrt(self.cov[1, 1] * self.cov[2, 2]))
 
     def to_json(self) -> dict:
         extra: dict = {"estimator": self.estimator}
@@ -78,6 +99,9 @@ class PhaseResult:
             ],
             "normalised_residual_rms": self.residual_rms,
             "points": len(self.normalised),
+            "branch_at_mean_stress": dict(zip(("stress_mpa", "c_plus_b_sigma_c", "stderr_c"),
+                                              (self.mean_stress_mpa, *self.branch_at_mean_stress()), strict=True)),
+            "correlation_b_c": self.correlation_b_c(),
         }
 
 
@@ -120,6 +144,7 @@ def fit_phase(points: SteadyPoints) -> PhaseResult:
     popt, pcov = curve_fit(model, np.zeros(len(set_of)), points.displacement_mm, p0=p0, maxfev=20000)
     a, b, c = (float(v) for v in popt[:3])
     perr = np.sqrt(np.clip(np.diag(pcov)[:3], 0.0, None))
+    cov3 = np.asarray(pcov)[:3, :3]
     pl = np.asarray(popt[3:]).reshape(-1, 2)
     lo, hi = pl[set_of, 0], pl[set_of, 1]
     normalised = (points.displacement_mm - lo) / (hi - lo)
@@ -127,7 +152,7 @@ def fit_phase(points: SteadyPoints) -> PhaseResult:
     return PhaseResult(
         a_per_c=a, b_c_per_mpa=b, c_c=c, stderr=(float(perr[0]), float(perr[1]), float(perr[2])),
         stresses_mpa=stresses, plateaus_mm=[(float(x), float(y)) for x, y in pl],
-        normalised=normalised, points=points, residual_rms=float(np.sqrt(np.mean(resid**2))),
+        normalised=normalised, points=points, residual_rms=float(np.sqrt(np.mean(resid**2))), cov=cov3,
     )
 
 
@@ -152,13 +177,15 @@ def pure_regions(u_c: np.ndarray, a: float, c: float, margin_c: float) -> tuple[
 
 def fit_phase_paths(
     holds: Holds, branch_model: str, cooling_shift_c: float, cooling_b_c_per_mpa: float, *,
-    realisations: int | None = None, wander: Wander | None = None,
+    realisations: int | None = None, wander: Wander | None = None, slopes: ResistanceSlopes | None = None,
 ) -> PhaseResult:
     """a, b, c with each trial predicted along its path (see the module docstring).
 
     The cooling branch (shift, slope) is what the madill-wang minor loops under the hottest
     excursion follow; it comes from the controller's model (a cooling fit, or Flexinol's nominal
-    values). `wander` given: use it instead of identifying it (NO_WANDER: the estimated path alone)."""
+    values). `wander` given: use it instead of identifying it (NO_WANDER: the estimated path alone).
+    `slopes`: the R model's dR/dT for the electrothermal feedback on T̂ that each draw carries
+    (holds.electrothermal_gain, at each hold's fraction from its displacement); None: no feedback."""
     from smad.identify.holds import PURE_MARGIN_C, REALISATIONS
 
     if branch_model not in BRANCH_MODELS:
@@ -176,7 +203,8 @@ def fit_phase_paths(
             # hottest instant): keep that, and say so
             start.note = f"{exc}; this is the steady fit (no wander modelled)"
             return start
-    paths = PathModel.build(holds, wander, observed, REALISATIONS if realisations is None else realisations)
+    gain = None if slopes is None else electrothermal_gain(holds, 1.0 - start.normalised, slopes)
+    paths = PathModel.build(holds, wander, observed, REALISATIONS if realisations is None else realisations, gain)
     # trials far outside the transformation stay on a plateau whatever the candidate: ξ from u alone
     active = np.abs(a0 * (u_ss - c0)) < _PURE_WIDTHS + a0 * 2.0 * PURE_MARGIN_C
     rows = np.flatnonzero(active)
@@ -203,7 +231,7 @@ def fit_phase_paths(
         a_per_c=a, b_c_per_mpa=b, c_c=c, stderr=tuple(float(v) for v in fit.stderr),
         stresses_mpa=start.stresses_mpa, plateaus_mm=fit.plateaus_mm, normalised=fit.normalised,
         points=start.points, residual_rms=fit.residual_rms, estimator="paths", branch_model=branch_model,
-        wander=wander, steady_start=(a0, b0, c0), note=note,
+        wander=wander, steady_start=(a0, b0, c0), note=note, cov=fit.cov,
     )
 
 

@@ -1,6 +1,6 @@
 """Run the pair's cycle campaign behind docs/two-way.md's tables and print them (markdown).
 
-    nice -n 19 .venv/bin/python docs/regenerate_two_way.py [--out runs/two-way]   # about 15 min on 2 cores
+    nice -n 19 .venv/bin/python docs/regenerate_two_way.py [--out runs/two-way]   # 3 min 37 s on the quiet machine
 
 Every run is `smad sim cycle` (smad.experiments.cycle) on config/pair.yaml, on the report seeds
 (cycle.REPORT_SEEDS; the tuning seeds cycle.TUNING_SEEDS are never used here). Each run's summary (with

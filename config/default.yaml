@@ -192,15 +192,6 @@ controller:
                                #   with T_buffer they give the hold's slope while the load moves
     clamp_offset_c: .nan       # clamp temperature - T_amb the controller is told (NaN: a lumped wire); the
     wire_conductivity_w_mk: 18.0  # wire's middle runs hotter than R's mean: added to T_buffer
-    clamp_offset_c: .nan       # clamp temperature - T_amb the controller is told (NaN: a lumped wire); the
-    wire_conductivity_w_mk: 18.0  # wire's middle runs hotter than R's mean: added to T_buffer
-    load_on_strain_pct: 0.05   # a load going on: transformation strain allowed (issue 13) ...
-    strain_per_xi_pct: 3.9     # ... at this strain of full transformation (SM at the design loads);
-                               #   with T_buffer they give the hold's slope while the load moves
-    clamp_offset_c: .nan       # clamp temperature - T_amb the controller is told (NaN: a lumped wire); the
-    wire_conductivity_w_mk: 18.0  # wire's middle runs hotter than R's mean: added to T_buffer
-    clamp_offset_c: .nan       # clamp temperature - T_amb the controller is told (NaN: a lumped wire); the
-    wire_conductivity_w_mk: 18.0  # wire's middle runs hotter than R's mean: added to T_buffer
   probing:                     # El Dib's probing controllers (6.2.1)
     duty_step: 0.01            # probing raises dc by this much ...
     step_s: 1.0                # ... every step_s

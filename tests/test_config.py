@@ -4,6 +4,7 @@ import json
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -38,6 +39,21 @@ def test_unknown_key_in_file_names_file_and_dotted_key(tmp_path):
         load_config([f])
     assert str(f) in str(exc.value)
     assert "plant.wire.lenght_m" in str(exc.value)
+
+
+def test_a_key_given_twice_is_refused_naming_it(tmp_path):
+    # YAML would keep the second copy silently: an edit to the first would change nothing
+    f = tmp_path / "bench.yaml"
+    f.write_text("plant:\n  segments: 3\n  wire:\n    length_m: 0.2\n  segments: 5\n")
+    with pytest.raises(ConfigError) as exc:
+        load_config([f])
+    assert str(f) in str(exc.value)
+    assert "'segments' given twice (first on line 2)" in str(exc.value)
+
+
+def test_shipped_configs_have_no_key_twice():
+    for path in sorted(Path("config").glob("*.yaml")):
+        load_config([path])
 
 
 def test_wrong_type_and_range_name_the_key(tmp_path):

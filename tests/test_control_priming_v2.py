@@ -57,7 +57,8 @@ def test_the_load_on_slope_is_the_middle_of_the_band_the_buffer_and_the_strain_b
     assert f_slope < slope < b
     u_s = 2.0 * ctl.load_step_mpa * (slope - b) + ctl.t_buffer_c       # U_s the slope implies
     assert 2.0 < u_s < ctl.t_buffer_c
-    # a wider buffer (a hold far above ambient) or a tighter strain budget moves it further below b
+    # as computed (docs/priming-v2.md, "The load-on slope's sign": not the symmetric point): a wider
+    # buffer or a tighter strain budget moves it further below b
     ctl.t_buffer_c += 1.5
     assert ctl._load_on_slope() < slope
     tight = make_controller(with_overrides(cfg, {"controller.priming_v2.load_on_strain_pct": 0.02}), "priming-v2")

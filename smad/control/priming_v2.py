@@ -465,15 +465,17 @@ class PrimingV2Controller(PrimingController):
         return moved_c
 
     def _load_on_slope(self) -> float:
-        """°C of hold per MPa of σ̂ while a load goes on: the middle of what the model allows.
+        """°C of hold per MPa of σ̂ while a load goes on: s = b − (T_buffer − U_s)/(2Δσ), clamped to [0, b].
 
         σ̂ is read from R, so an error ε of the open-loop T̃ while the load moves (R cannot tell it
         from stress) reads as ε/κ of stress (κ = frozen_temp_per_stress) and ends the hold at
-        Δu = (1 + s/κ)·ε − (b − s)·Δσ in u = T − bσ. Δu must stay below T_buffer (the hold's distance
-        to the point where it would resume transforming) and above −U_s, the fall along the model's
-        cooling minor branch from this hold that re-forms load_on_strain_pct of strain. The slope that
-        leaves the same ε either way is s = b − (T_buffer − U_s)/(2Δσ), Δσ the design load change
-        (docs/priming-v2.md, "Out of sample"; docs/priming_v2_limits.py prints the numbers)."""
+        Δu = (1 + s/κ)·ε − (b − s)·Δσ in u = T − bσ. Δu must stay below T_buffer (no transformation)
+        and above −U_s, the fall along the model's cooling minor branch from this hold that re-forms
+        load_on_strain_pct of strain. This s ends the hold (T_buffer − U_s)/2 colder than b would,
+        which leaves more ε on the transforming side; it is NOT the slope that tolerates the same ε
+        either way (that one, b + (T_buffer − U_s)/(2Δσ), lies above b): the sign was found wrong in
+        review after the report ran on it, and it is kept as reported (docs/priming-v2.md, "The
+        load-on slope's sign"; docs/priming_v2_limits.py prints the tolerances)."""
         m = self.model
         a, b, c = m.a_per_c, m.b_c_per_mpa, m.c_c
         sigma = self.stress_est_mpa

@@ -743,7 +743,8 @@ def steady_step(
             slow += 1
             continue
         mask[i] = True
-        duty_out[i] = new_duty[i]
+        # a finished channel of a board steps with its board, but its host keeps it at 0 (sim/loop.py)
+        duty_out[i] = 0.0 if boards_mode and k >= n_periods[i] else new_duty[i]
         last_sample_t_s[i] = t_next
         committed[i] = True
         fs[i] = new_f[i]

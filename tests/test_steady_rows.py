@@ -79,3 +79,32 @@ def test_the_steady_step_runs_most_periods(monkeypatch):
     (rows,) = made
     # commands, trg.R and the cooled-to-ambient transition are per-row periods; the rest is steady
     assert rows.mask[:, 0].sum() >= 500 - 10
+
+
+def test_the_steady_step_runs_on_a_board_of_channels_with_mixed_durations(monkeypatch):
+    # a quad board whose channels end at different times: the board still takes the steady step while
+    # its rows are steady, and a channel past its end rides along without changing anyone's results
+    cfg = load_config(["config/quad.yaml"])
+    made = []
+    original = steady_rows.SteadyRows.__init__
+
+    def keep(self, *args, **kwargs):
+        original(self, *args, **kwargs)
+        made.append(self)
+
+    def trials():
+        return [TrialInput(make_controller(cfg.channel(c), "priming"), Scenario(tamb_c=0.0, stress_mpa=189.0),
+                           seed=c, duration_s=(20.0, 14.0, 20.0, 17.0)[c], commands=((1.0, Command.ARM),))
+                for c in range(4)]
+
+    monkeypatch.setattr(steady_rows.SteadyRows, "__init__", keep)
+    fast = simulate_many(cfg, trials())
+    (rows,) = made
+    assert rows.boards_mode
+    steady_per_row = rows.mask.sum(axis=0)
+    assert len(steady_per_row) == 4 and (steady_per_row >= 300).all(), steady_per_row
+    with monkeypatch.context() as m:
+        m.setattr(steady_rows, "STEADY_TYPES", ())
+        slow = simulate_many(cfg, trials())
+    for a, b in zip(fast, slow, strict=True):
+        _same(a, b)

@@ -29,7 +29,7 @@ What changes is how MAINTAIN knows where the wire is (thesis chapter 8; docs/pri
    transformation (Clausius–Clapeyron), so cooling would let the wire re-form martensite. The
    heat is kept: what the observer did about the rise is undone, σ̂ follows the thermometer at its
    frozen-branch slope ((∂R/∂σ)/(∂R/∂T)) while the load moves, the hold moves up with σ̂ by a slope
-   just below b (so u = T − bσ stays about where it was; _load_on_slope derives it), and the wire
+   just below b (so u = T − bσ stays about where it was; _load_on_slope computes it), and the wire
    is held there without a new search (primed at the lighter load, it is
    already past the heavier load's peak fraction). The state stays MAINTAIN; the observable
    `phase_code` tells the sub-phase (0 hold, 1 cool, 2 search, 3 load-on) and every step is logged
@@ -482,7 +482,7 @@ class PrimingV2Controller(PrimingController):
         u_r = self.t_peak_c - b * sigma
         if not math.isfinite(u_r):
             return b
-        xi_r = 1.0 / (1.0 + math.exp(min(a * (u_r - c), 60.0)))
+        xi_r = self.inverse.xi_heat(self.t_peak_c, sigma)
         off = self.cooling_shift_c + (b - self.cooling_b_c_per_mpa) * sigma
         u_h = u_r - self.t_buffer_c
         xi_h = branch_xi(u_h, u_r, xi_r, -math.inf, 1.0, a, c, off)

@@ -122,7 +122,8 @@ def test_an_identification_plan_drives_the_channel_it_is_given(rig, tmp_path: Pa
     plan = ["identify", "plan", "bridge", "--socket", str(d.sock), "--yes", "--no-progress",
             "--resistors", "4.5,5.5,6.5", "--duration-s", "1", "--duty", "20"]
     assert main([*plan, "--out", str(tmp_path / "none")]) != 0
-    assert "--channel" in capsys.readouterr().err
+    assert "this daemon drives 2 channels" in capsys.readouterr().err
+    assert d.status()["recording"] is None       # refused before it started a recording
     assert main([*plan, "--out", str(tmp_path / "ch2"), "--channel", "2"]) == 0, capsys.readouterr().err
     data = open_dataset(tmp_path / "ch2", "bridge")
     entry = data.manifest["trials"][0]

@@ -223,6 +223,10 @@ def _run(
     try:
         try:
             daemon = _Daemon(connect, poll_s, channel)
+            n_channels = len(daemon.status().get("channels") or [1])
+            if channel is None and n_channels > 1:
+                raise PlanAborted(f"this daemon drives {n_channels} channels: say which the plan holds with "
+                                  "--channel N")
             daemon.ensure_idle()
             previous = daemon.status().get("recording")
             if previous:

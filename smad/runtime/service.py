@@ -346,6 +346,9 @@ class Runtime:
             channels.append({k: _num(v) for k, v in line.items()})
         state["channels"] = channels
         state["measurement"] = channels[0]["measurement"]
+        # the live recorder, not the last period's copy: a client that has just had record-stop answered
+        # must not read the old path for up to a period and stop it twice
+        state["recording"] = None if self.recorder is None else str(self.recorder.path)
         if self.recorder is not None:
             state["recording_stats"] = self.recorder.stats()
         return {k: _num(v) for k, v in state.items()}

@@ -34,11 +34,6 @@ from smad.control.priming_v2 import COOL
 
 ACTUATIONS = ("burst", "ramp")
 RETURN_WAIT_TAU = 3.0     # a released wire waits at most this many cooling time constants to finish its return
-# a search after a return whose R has not climbed (below) is handed to the ordinary detector once T̃ has risen this
-# many T_buffer: R not climbing while T̃ says the wire heats means it is still cooling through its return (under R,
-# tuning seed 101 at -30 °C: at 2 T_buffer a released wire was counted primed at ξ 0.78 and returned 17 % more
-# while primed, 5.6 % of the stroke; at 4, R 101-103: windows over 2 % 12 -> 10 of 180, the largest 5.6 -> 2.8 %)
-SEARCH_ESCAPE_BUFFERS = 4.0
 
 
 class TwoWayController(AllstonController):
@@ -66,7 +61,7 @@ class TwoWayController(AllstonController):
         self._prime_stress_mpa = math.nan
         self._search_r_min_ohm = math.inf
         self._search_rise_ohm = 0.0
-        self._search_from_c = math.nan
+        self._search_escape_c = math.nan
         self._search_rose = True
 
     def _command(self, command: Command, k: int, transitions: list[Transition]) -> None:
@@ -111,6 +106,17 @@ class TwoWayController(AllstonController):
         The re-anchor at the bound's end stays (fast_heat.py: a burst still transforming when the bound's
         capped time runs out, the latent-heat case it was made for)."""
 
+    def _after_burst_entry(self) -> None:
+        """The hold's re-applies are capped at fast-heat's hold temperature at the top of the stress range, not at
+        σ̂: a pair's contracted wire carries what its partner and the joint put on it, not the stress it was
+        primed at (traced, tuning seed 101, C at -25 °C: primed at σ̂ ≈ 8 MPa, held at 250 MPa; the cap at σ̂,
+        154 °C, lay below the reverse onset the rule had just found at T̃ 157-166 °C, so the hold started below
+        it and every re-apply was clipped while ξ went 0.08 -> 0.18, the joint 10 % of the stroke). At σ_max the
+        cap (230 °C with the default range) still bounds what a false detection can heat the wire to, below the
+        supervisor's limit."""
+        super()._after_burst_entry()
+        self.t_ref_cap_c = max(self.t_hold_c, self.burst.hold_temp_c(self.stress_hi_mpa))
+
     def _enter_maintain(self, k: int, transitions: list[Transition]) -> None:
         super()._enter_maintain(k, transitions)
         self._prime_c_scaling = self.c_scaling
@@ -139,8 +145,8 @@ class TwoWayController(AllstonController):
                 return
             self._returning_since_k = None
             self._arm_rise_check(s)
+            self._search_escape_c = self.inverse.t_peak_c(s) - self.t_buffer_c
         super()._start_search(k, transitions)
-        self._search_from_c = self.inner.temp_c
 
     def _arm_rise_check(self, stress_mpa: float) -> None:
         """A released wire's search counts a peak only once R has climbed from its running minimum by what
@@ -163,9 +169,12 @@ class TwoWayController(AllstonController):
                 self._search_r_min_ohm = min(self._search_r_min_ohm, r)
                 if r - self._search_r_min_ohm >= self._search_rise_ohm:
                     self._search_rose = True
-            # the ramp has heated the wire well past where a quiet peak could hide: the peak is ahead or
-            # already being passed, and the ordinary detector takes over (never a search without one)
-            if self.inner.temp_c - self._search_from_c > SEARCH_ESCAPE_BUFFERS * self.t_buffer_c:
+            # T̃ has reached where a prime at σ̂ would hold the wire (f(σ̂) − T_buffer, the model's peak at the stress
+            # it was primed at): the peak is ahead or being passed, and the ordinary detector takes over (never a
+            # search without one). In °C from the model, not a multiple of T_buffer: T_buffer grows with the clamp
+            # margin in a cold chamber (to ~11 °C), and 4 T_buffer of blind ramp from the search's start then ran
+            # to ~43 °C, past the peak the detector has to see.
+            if not self.inner.temp_c <= self._search_escape_c:
                 self._search_rose = True
             if not self._search_rose:
                 self.detector = PeakDetector(self.peak_window_c[0], self.predictive, self.lookahead)

@@ -95,7 +95,14 @@ class AllstonController(FastHeatController):
         return ACT_FINISH
 
     def _after_burst_entry(self) -> None:
+        # the re-applies' cap: fast-heat's hold at σ̂; on a pair at σ_max, since a pair's contracted wire carries
+        # what its partner and the joint put on it, not the stress it was primed at (traced, tuning seed 101, C at
+        # -25 °C: primed at σ̂ ≈ 8 MPa, held at 250 MPa; the cap at σ̂, 154 °C, lay below the reverse onset just
+        # found at T̃ 157-166 °C, every re-apply was clipped while ξ went 0.08 -> 0.18). At σ_max (230 °C with
+        # the default range) it still bounds what a false detection can heat the wire to, below the supervisor's.
         self.t_ref_cap_c = self.t_hold_c
+        if self.on_pair:
+            self.t_ref_cap_c = max(self.t_hold_c, self.burst.hold_temp_c(self.stress_hi_mpa))
         self.t_ref_c = self.t_hold_c
         self.finish_periods = 0
 

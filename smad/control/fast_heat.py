@@ -303,6 +303,8 @@ class FastHeatController(PrimingV2Controller):
         self.derived["fast_heat_threshold_ohm_at"] = {
             f"{c.stress_mpa:.0f}": c.r_peak_ohm * self.burst.threshold_ratio(c.stress_mpa) for c in self.burst.checks}
         self.derived["fast_heat_temp_limit_c"] = self.burst.temp_limit_c
+        # one wire of an antagonistic pair: its stress changes during the burst (it stretches its partner)
+        self.on_pair = str((cfg.get("mechanics") or {}).get("coupling", "none")) == "pair"
 
     def _reset_outer(self) -> None:
         super()._reset_outer()
@@ -430,8 +432,15 @@ class FastHeatController(PrimingV2Controller):
              "stress_est_mpa": self.stress_est_mpa, "r_threshold_ohm": self.burst.threshold_ohm}))
 
     def _reanchor_at_threshold(self) -> None:
-        """At the threshold crossing (a subclass whose wire's stress changes during the burst skips it)."""
-        self._reanchor_on_branch()
+        """At the threshold crossing R says where the wire is, on the heating branch read at σ̂. Not on a pair:
+        a pair's contracting wire is not at σ̂ by the end of its burst: it stretches its partner, which is still
+        austenite, so its stress rises ~2.5x (traced, tuning seed 101, B: 83 -> 213 MPa). R at the threshold then
+        reads ~50 °C cool (153 °C for a wire at 205 °C with ξ 0.01), the hold takes T̃ that far low (fast-heat
+        holds it below T_done, allston's hold converges below the reverse onset) and the held wire transforms
+        back. The open-loop T̃ is kept there (it read 195 °C). The re-anchor at the bound's end stays (a burst
+        still transforming when the bound's capped time runs out, the latent-heat case it was made for)."""
+        if not self.on_pair:
+            self._reanchor_on_branch()
 
     def _reanchor_on_branch(self) -> None:
         """At the threshold R says where the wire is: move T̃ to the heating branch's reading."""

@@ -96,27 +96,6 @@ class TwoWayController(AllstonController):
                 self.stress_est_mpa = self._prime_stress_mpa
                 self.burst.arm(self.c_scaling, self.stress_est_mpa)
 
-    def _reanchor_at_threshold(self) -> None:
-        """Not in a pair: the branch's R -> T inverse is read at σ̂, the stress the wire was primed at, and a
-        pair's contracting wire is not at σ̂ by the end of its burst: it stretches its partner, which is still
-        austenite, so its stress rises ~2.5x (traced, tuning seed 101, B: 83 -> 213 MPa). R at the threshold then
-        reads ~50 °C cool (153 °C for a wire at 205 °C with ξ 0.01), the hold takes T̃ that far low and
-        converges below the reverse onset, and the held wire transforms back 10-14 % in its hold (its stroke
-        falls short of 80 %, the joint moves while primed). The open-loop T̃ is kept (it read 195 °C there).
-        The re-anchor at the bound's end stays (fast_heat.py: a burst still transforming when the bound's
-        capped time runs out, the latent-heat case it was made for)."""
-
-    def _after_burst_entry(self) -> None:
-        """The hold's re-applies are capped at fast-heat's hold temperature at the top of the stress range, not at
-        σ̂: a pair's contracted wire carries what its partner and the joint put on it, not the stress it was
-        primed at (traced, tuning seed 101, C at -25 °C: primed at σ̂ ≈ 8 MPa, held at 250 MPa; the cap at σ̂,
-        154 °C, lay below the reverse onset the rule had just found at T̃ 157-166 °C, so the hold started below
-        it and every re-apply was clipped while ξ went 0.08 -> 0.18, the joint 10 % of the stroke). At σ_max the
-        cap (230 °C with the default range) still bounds what a false detection can heat the wire to, below the
-        supervisor's limit."""
-        super()._after_burst_entry()
-        self.t_ref_cap_c = max(self.t_hold_c, self.burst.hold_temp_c(self.stress_hi_mpa))
-
     def _enter_maintain(self, k: int, transitions: list[Transition]) -> None:
         super()._enter_maintain(k, transitions)
         self._prime_c_scaling = self.c_scaling

@@ -8,6 +8,9 @@ from pathlib import Path
 import numpy as np
 
 from smad.chain.faults import FaultSpec
+from smad.config import load_config
+from smad.control.fast_heat import heating_resistance_scalar
+from smad.control.registry import make_controller
 from smad.experiments.cycle import CycleSpec, pair_config, run_cycles, summary
 from smad.loop.group import GROUP_FAULT
 
@@ -184,3 +187,26 @@ def test_the_held_wire_keeps_its_stroke_in_a_cold_chamber_its_burst_not_re_ancho
         held_xi.append(float(held.truth_xi_m[int(np.searchsorted(t, r["t_request_s"] + spec.every_s)) - 1]))
     assert np.median(held_xi) < 0.065, held_xi
     assert summary(run)["supervisor_trips"] == 0
+
+
+def test_on_a_pair_the_hold_is_capped_at_sigma_max_and_the_threshold_not_re_read_at_sigma_hat() -> None:
+    # a pair's contracted wire carries what its partner puts on it, not the stress it was primed at (traced,
+    # tuning seed 101, C at -25 C: primed at 8 MPa, held at 250 MPa): the re-apply cap at sigma-hat lay below
+    # the reverse onset it had just found, and R read on the branch at sigma-hat put T~ ~50 C low
+    pair, single = pair_config(CycleSpec()), load_config()
+    for cfg, on_pair in ((pair, True), (single, False)):
+        for name in ("allston", "two-way"):
+            ctl = make_controller(cfg, name)
+            ctl.stress_est_mpa = 8.0
+            ctl.t_hold_c = ctl.burst.hold_temp_c(8.0)
+            ctl._after_burst_entry()
+            at_max = ctl.burst.hold_temp_c(ctl.stress_hi_mpa)
+            assert ctl.t_ref_cap_c == (at_max if on_pair else ctl.t_hold_c), (name, on_pair)
+            assert ctl.t_hold_c < at_max < cfg.supervisor.wire_temp_max_c
+        ctl = make_controller(cfg, "fast-heat")
+        ctl.stress_est_mpa, ctl.c_scaling = 8.0, 1.0
+        ctl.inner.temp_c = ctl.t_on_c = 205.0
+        ctl.r_ohm = heating_resistance_scalar(ctl.model, 205.0, 250.0)     # the wire at 250 MPa, 205 C
+        ctl._reanchor_at_threshold()
+        moved = ctl.inner.temp_c - 205.0
+        assert (moved == 0.0) if on_pair else (moved < -20.0), (on_pair, moved)

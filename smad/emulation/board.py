@@ -147,15 +147,32 @@ class EmulatedBoards:
             front.series_ohm(), self.dt_s,
         ])
         self._fused_ints = np.array([
-            self.pwm.ticks, int(self.pwm.dither), int(conv.std > 0.0), front.adc.full_scale, self._t_us_step,
+            self.pwm.ticks, int(self.pwm.dither), int(conv.std > 0.0), front.adc.full_scale, self._t_us_step, 1,
         ], dtype=np.int64)
         amb = self.ambient_rows
         self._chamber = (amb._setpoint, amb._band, amb._cycle, amb._phase, amb._static, amb._static_c, amb.vector_rows)
+        self._board_chambers: list[tuple[Ambient, int, int]] | None = None   # share_chambers
         self._conducting = np.ones(self.rows, dtype=np.bool_)
         self._fused_scratch = (np.empty(self.rows), np.empty(self.rows), np.empty(self.rows))
         if plant.segments > 1:
             return "segments"
         return "play" if plant.hysteresis == "play" else "loops"
+
+    def share_chambers(self, ambients: Sequence[Ambient], channels: int, vectorize: bool) -> bool:
+        """Rows b*C .. b*C + C-1 are the channels of board b, which share ambients[b] (its chamber) and
+        channel 0's thermocouple reading (smad.emulation.channels): the fused period then computes
+        both itself, one dispatch for the whole board. A board's chamber is advanced once a period
+        (a door's rate limit is state), its value copied to its channels. False (nothing changed)
+        where the fused period does not serve these rows; run_period with tamb_c stays valid either way."""
+        if self._fused is None or len(ambients) * channels != self.rows:
+            return False
+        per_row = AmbientRows([ambients[r // channels] for r in range(self.rows)], vectorize=vectorize)
+        self._chamber = (per_row._setpoint, per_row._band, per_row._cycle, per_row._phase, per_row._static,
+                         per_row._static_c, per_row.vector_rows)
+        others = sorted({r // channels for r in per_row.other_rows})
+        self._board_chambers = [(ambients[b], b * channels, (b + 1) * channels) for b in others]
+        self._fused_ints[fused.I_TC_CHANNELS] = channels
+        return True
 
     @property
     def t_s(self) -> float:
@@ -212,11 +229,15 @@ class EmulatedBoards:
         rows = self.rows
         front, plant, conv = self.front, self.plant, self.convection
         if tamb_c is None:
-            amb = self.ambient_rows
             tamb = np.empty(rows)
-            for i in amb.other_rows:
-                tamb[i] = amb.ambients[i].advance(t0, self.period_s)
-            chamber = len(amb.vector_rows) > 0
+            if self._board_chambers is None:
+                amb = self.ambient_rows
+                for i in amb.other_rows:
+                    tamb[i] = amb.ambients[i].advance(t0, self.period_s)
+            else:
+                for ambient, first, stop in self._board_chambers:
+                    tamb[first:stop] = ambient.advance(t0, self.period_s)
+            chamber = len(self._chamber[6]) > 0
         else:
             tamb = tamb_c if isinstance(tamb_c, np.ndarray) and tamb_c.dtype == np.float64 else np.asarray(
                 tamb_c, dtype=np.float64)

@@ -108,6 +108,10 @@ class ChannelBoards:
         self.ambients = [Ambient(cfg.environment, s[0].tamb_c, s[0].chamber_phase, s[0].door_openings,
                                  s[0].ambient_ramps) for s in scenarios]
         self.ambient_rows = AmbientRows(self.ambients, vectorize=not live_chamber and self.boards > 1)
+        # one kind of channel: its batch's fused period computes the boards' chambers and shares their
+        # thermocouples itself (EmulatedBoards.share_chambers); this board's own steps stay for the rest
+        self._shared = (c_count > 1 and self._in_order and not pair
+                        and self.batches[0][0].share_chambers(self.ambients, c_count, vectorize=not live_chamber))
         self.period_index = 0
         if c_count > 1:
             for kind_cfg, _ in kinds:
@@ -125,6 +129,11 @@ class ChannelBoards:
             batch = self.batches[0][0]
             self.period_index += 1
             return batch.run_period(duties)
+        if self._shared:
+            batch = self.batches[0][0]
+            if batch._fused is not None and not batch.any_faults:
+                self.period_index += 1
+                return batch.run_period(duties)
         t0 = self.t_s
         tamb_boards = self.ambient_rows.advance(t0, self.period_s)
         tamb_rows = np.repeat(tamb_boards, self.channels)

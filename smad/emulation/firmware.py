@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from smad.protocol.messages import AckResult, BoardState, FaultReason
 
@@ -120,6 +121,9 @@ class BoardFirmware:
         self._transport_rows = [i for i in range(rows) if self._cut[i] or self._stall[i]]
         self.link_up = np.ones(rows, dtype=bool)
         self.samples_out = np.ones(rows, dtype=bool)
+        # the duty slots as (rows, slots, C) whatever C (a view): the compiled steps take one layout
+        self._slot_duty_3d = self._slot_duty.reshape(rows, _SLOTS, self.channels)
+        _warm()
 
     # ------------------------------------------------------------------ host → board
     def add_transport_fault(self, row: int, name: str, t_s: float, until_s: float = math.inf) -> None:
@@ -164,18 +168,14 @@ class BoardFirmware:
         if not 0 < period - self.period <= 2:
             return np.zeros(self.rows, dtype=bool)
         d = np.asarray(duties, dtype=np.float64)
-        ok = (d >= 0.0) & (d <= self.duty_max)
-        if self.channels > 1:
-            d = d.reshape(self.rows, self.channels)
-            ok = ok.reshape(self.rows, self.channels).all(axis=1)
-        if self._not_armed:
-            ok &= self.state == ARMED
-        if self._transport_rows:
-            ok &= self.link_up
-        slot = period % _SLOTS
-        np.copyto(self._slot_period[:, slot], period, where=ok)
-        np.copyto(self._slot_duty[:, slot], d, where=ok if self.channels == 1 else ok[:, None])
-        np.maximum(self.last_live, self.period, out=self.last_live, where=ok)
+        if d.size != self.rows * self.channels:
+            raise ValueError(f"set_duties: {self.rows} row(s) of {self.channels} channel(s), got {d.shape}")
+        ok = np.empty(self.rows, dtype=np.bool_)
+        # compiled: with C channels the numpy steps (a range test, a reshape, an all over channels, two
+        # masked copies) cost ~30 us a period, a quarter of a one-wire board's whole simulated period
+        _store_duties(np.ascontiguousarray(d).reshape(-1), self.channels, self.duty_max, self.state,
+                      self._not_armed > 0, self.link_up, bool(self._transport_rows), period, self.period,
+                      period % _SLOTS, self._slot_period, self._slot_duty_3d, self.last_live, ok)
         return ok
 
     def heartbeat(self, row: int, period: int, now: int | None = None) -> bool | None:
@@ -236,6 +236,13 @@ class BoardFirmware:
             self.link_up[i] = not _inside(self._cut[i], t_s)
             self.samples_out[i] = self.link_up[i] and not _inside(self._stall[i], t_s)
         latches: list[Latch] = []
+        if not self._transport_rows:
+            # steps 1-3 compiled, unless the watchdog latches a row (then all of it here, below)
+            duty = np.empty((self.rows, self.channels))
+            if _start_steps(period, self.max_stale_periods, self._not_armed > 0, self.state, self.last_live,
+                            self._slot_period, self._slot_duty_3d, self.stale_duty, self.stale_periods, duty):
+                return PeriodStart(duty if self.channels > 1 else duty.reshape(self.rows), latches, self.link_up,
+                                   self.samples_out)
         # 1: the link watchdog
         late = self.last_live < period - self.max_stale_periods
         if late.any():
@@ -282,6 +289,83 @@ class BoardFirmware:
         """The duties stored for coming periods: {period: duty} (a list of every channel's with channels)."""
         return {int(p): float(d) if self.channels == 1 else [float(x) for x in d]
                 for p, d in zip(self._slot_period[row], self._slot_duty[row], strict=True) if p > self.period}
+
+
+@njit(cache=True, nogil=True)
+def _store_duties(d: np.ndarray, channels: int, duty_max: float, state: np.ndarray, check_armed: bool,
+                  link_up: np.ndarray, check_link: bool, period: int, now: int, slot: int, slot_period: np.ndarray,
+                  slot_duty: np.ndarray, last_live: np.ndarray, ok: np.ndarray) -> None:
+    """BoardFirmware.set_duties' numpy steps, row by row: the same tests, the same doubles stored."""
+    for row in range(ok.size):
+        good = True
+        for c in range(channels):
+            x = d[row * channels + c]
+            if not (x >= 0.0 and x <= duty_max):      # NaN too
+                good = False
+        if check_armed and state[row] != ARMED:
+            good = False
+        if check_link and not link_up[row]:
+            good = False
+        ok[row] = good
+        if good:
+            slot_period[row, slot] = period
+            for c in range(channels):
+                slot_duty[row, slot, c] = d[row * channels + c]
+            if now > last_live[row]:
+                last_live[row] = now
+
+
+@njit(cache=True, nogil=True)
+def _start_steps(period: int, max_stale: int, check_armed: bool, state: np.ndarray, last_live: np.ndarray,
+                 slot_period: np.ndarray, slot_duty: np.ndarray, stale_duty: np.ndarray, stale_periods: np.ndarray,
+                 duty: np.ndarray) -> bool:
+    """start_period's steps 1-3 for boards without transport faults; False (nothing changed) when the
+    watchdog latches a row, which start_period's own steps then do."""
+    rows, channels = duty.shape
+    for row in range(rows):
+        if last_live[row] < period - max_stale and state[row] == ARMED:
+            return False
+    slot = period % slot_period.shape[1]
+    for row in range(rows):
+        hit = slot_period[row, slot] == period
+        if check_armed:
+            armed = state[row] == ARMED
+            hit = hit and armed
+            stale = armed != hit
+        else:
+            stale = not hit
+        factor = 1.0 if hit else 0.0      # numpy's duty * hit: a product with the bool as a double
+        for c in range(channels):
+            duty[row, c] = slot_duty[row, slot, c] * factor
+        if stale:
+            stale_duty[row] += 1
+            stale_periods[row] += 1
+        if hit:
+            stale_periods[row] = 0
+        if slot_period[row, slot] <= period:
+            slot_period[row, slot] = _NONE
+    return True
+
+
+_WARMED = False
+
+
+def _warm() -> None:
+    """Load the compiled steps once per process, at a firmware's construction, not in a board's first
+    period on the wall clock (numba's cache load there costs a missed 25 Hz period)."""
+    global _WARMED
+    if _WARMED:
+        return
+    _WARMED = True
+    for channels in (1, 2):
+        state = np.full(1, ARMED, dtype=np.int8)
+        slots = np.full((1, _SLOTS), _NONE, dtype=np.int64)
+        duties = np.zeros((1, _SLOTS, channels))
+        live = np.zeros(1, dtype=np.int64)
+        _store_duties(np.zeros(channels), channels, 1.0, state, True, np.ones(1, dtype=bool), True, 1, 0, 1,
+                      slots, duties, live, np.empty(1, dtype=np.bool_))
+        _start_steps(1, 3, True, state, live, slots, duties, np.zeros(1, dtype=np.int64),
+                     np.zeros(1, dtype=np.int64), np.empty((1, channels)))
 
 
 def _inside(windows: Windows, t_s: float) -> bool:

@@ -28,7 +28,7 @@ from smad.plant.segments import advance_segments
 # fp: the board's float parameters (EmulatedBoards._fused_floats)
 F_GOLDEN, F_RIPPLE_W, F_RIPPLE_V, F_CONV_A, F_CONV_C, F_SERIES_OHM, F_DT_S = 0, 1, 2, 3, 4, 5, 6
 # ip: its integer parameters
-I_TICKS, I_DITHER, I_CONVECTION, I_FULL_SCALE, I_T_US_STEP = 0, 1, 2, 3, 4
+I_TICKS, I_DITHER, I_CONVECTION, I_FULL_SCALE, I_T_US_STEP, I_TC_CHANNELS = 0, 1, 2, 3, 4, 5
 # lp: the lumped wire's parameters (WireBatch.lumped_params)
 (L_CONDUCTANCE, L_HEAT_CAPACITY, L_A, L_B, L_B_COOL, L_C, L_SHIFT, L_LATENT, L_STRAIN0, L_STRAIN1, L_MODULUS,
  L_LENGTH, L_HALF_A) = range(13)
@@ -73,6 +73,18 @@ def _outputs(
         displacement[i] = (length0[i] - length[i]) * 1000.0
     sample_period(n_on, r, emf, t0_s, t_offsets, noise, offsets, r_mode, vs_div, tc_open, tc_reading, displacement,
                   chain_p, transient_weight, ip[I_FULL_SCALE], blocks, first_seq, ip[I_T_US_STEP])
+    channels = ip[I_TC_CHANNELS]
+    if channels > 1:
+        # one thermocouple per board of C channels (rows b*C .. b*C + C-1): every channel's sample
+        # carries channel 0's reading, as smad.emulation.channels._copy_thermocouple copies it
+        n = blocks.shape[1]
+        for row in range(blocks.shape[0]):
+            c = row % channels
+            if c == 0:
+                continue
+            first = row - c
+            for j in range(n):
+                blocks[row, j].tamb_code = blocks[first, j].tamb_code
 
 
 @njit(cache=True, nogil=True)

@@ -11,6 +11,7 @@ from smad.config import load_config
 from smad.control.base import Command
 from smad.control.registry import make_controller
 from smad.emulation.scenario import Scenario
+from smad.experiments.metrics import maintenance_mask
 from smad.loop.pipeline import HoldCommand
 from smad.sim.loop import TrialInput, simulate_many
 
@@ -38,6 +39,10 @@ def _same(a, b) -> None:
                  "samples_used", "truth_temp_c", "governor_active", "board_failsafe"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
     assert a.state == b.state
+    # the steady path's coded states give the metrics' masks of the plain list (the per-row path's)
+    for name in ("MAINTAIN", "PREHEAT", "IDLE", "FAULT"):
+        np.testing.assert_array_equal(maintenance_mask(a.state, name), maintenance_mask(list(b.state), name),
+                                      err_msg=name)
     assert list(a.observables) == list(b.observables)
     for name, column in a.observables.items():
         np.testing.assert_array_equal(column, b.observables[name], err_msg=name)
@@ -60,6 +65,7 @@ def test_steady_step_is_the_per_row_path_bit_for_bit(path, sets, monkeypatch):
     # and the steady step did run: a faulted, re-armed and held trial still has steady periods
     assert any(r.command == "fault-clear" and r.ok for r in fast[0].command_results)
     assert "MAINTAIN" in fast[0].state and "PREHEAT" in fast[0].state
+    assert all(hasattr(r.state, "state_codes") for r in fast)   # the masks above compared the coded states
     if sets:
         assert all(r.governor_active.sum() > 20 for r in fast)
 

@@ -14,12 +14,15 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import importlib
+import math
 import multiprocessing
 import os
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from typing import Any
+
+import numpy as np
 
 from smad.experiments.campaign import _chunks, guarded_chunk, run_specs
 from smad.experiments.conditions import TrialSpec, campaign_specs
@@ -211,6 +214,85 @@ def bench_campaign(
     }
 
 
+def _best_cpu_s(cfg: Mapping[str, Any], specs: Sequence[TrialSpec], repeats: int) -> float:
+    """The least process CPU seconds of `repeats` runs of one lockstep batch (the first run of a
+    process loads the kernels: warm before)."""
+    best = math.inf
+    for _ in range(repeats):
+        cpu0 = time.process_time()
+        run_trial_chunk(cfg, specs)
+        best = min(best, time.process_time() - cpu0)
+    return best
+
+
+def _physics_us(cfg: Mapping[str, Any], rows: int, periods: int = 2250) -> float:
+    """CPU us a period of the emulated board alone (plant, chain, samples) for `rows` one-wire rows."""
+    from smad.emulation.board import EmulatedBoards
+    from smad.emulation.scenario import Scenario
+
+    boards = EmulatedBoards(cfg, [Scenario(tamb_c=20.0, stress_mpa=189.0)] * rows, list(range(rows)))
+    duty = np.full(rows, 0.3)
+    boards.run_period(duty)
+    cpu0 = time.process_time()
+    for _ in range(periods):
+        boards.run_period(duty)
+    return (time.process_time() - cpu0) / periods * 1e6
+
+
+def bench_channels(cfg: Mapping[str, Any], repeats: int = 3, seed: int = 0) -> dict[str, Any]:
+    """Issue 14's "a campaign over N channels is N times the trials per second": CPU seconds (best of
+    `repeats`, the runs interleaved) of condition-A priming trials run as one board of C channels,
+    as one one-wire board (1 trial), as C one-wire rows in lockstep, and as 4 boards against 4 C rows.
+
+    ratio_board = (trials per CPU s of one C-channel board) / (that of one one-wire board): N x is C.
+    Its ceiling, were the period layer free per channel, is C T1 / (T1 + (C-1) P), with T1 a one-wire
+    board's period and P what the emulated board's physics costs per further wire (measured here too).
+    channel_vs_row: a channel against a lockstep row of the one-wire config (1.0: a channel costs what a
+    row does). On a shared machine compare the ratios, which are measured back to back, not the figures."""
+    from smad.config import as_config
+
+    cfg = as_config(cfg)
+    channels = cfg.channel_count
+    one = cfg.channel(0)    # channel 1's wire, electronics and settings as a one-channel config
+    specs = campaign_specs(cfg, ("A",), ("priming",), 10, seed)   # the same trials on either config
+    runs = {"one_wire_board": (one, specs[:1]), "board": (cfg, specs[:channels]),
+            "one_wire_rows": (one, specs[:channels]), "boards_4": (cfg, specs[:4 * channels]),
+            "one_wire_rows_4": (one, specs[:4 * channels])}
+    load_before = _load_average()
+    with one_core() as cpu:
+        for c, batch in runs.values():
+            run_trial_chunk(c, batch[:channels] if c is cfg else batch[:1])   # kernels load once per process
+        best = {name: math.inf for name in runs}
+        for _ in range(repeats):
+            for name, (c, batch) in runs.items():
+                best[name] = min(best[name], _best_cpu_s(c, batch, 1))
+        phys_1, phys_c = _physics_us(one, 1), _physics_us(one, channels)
+    out: dict[str, Any] = {"channels": channels, "cpu": cpu, "load_average": {"before": load_before}}
+    for name, (_, batch) in runs.items():
+        out[name] = {"trials": len(batch), "cpu_seconds": round(best[name], 4),
+                     "trials_per_cpu_s": round(len(batch) / best[name], 2)}
+    tps = {name: out[name]["trials_per_cpu_s"] for name in runs}
+    ratio = tps["board"] / tps["one_wire_board"]
+    n_periods = round(plan_for_controller(one, "priming").duration_s / one.timing.period_s)
+    t1_us = best["one_wire_board"] / n_periods * 1e6
+    per_wire_us = (phys_c - phys_1) / max(channels - 1, 1)
+    ceiling = channels * t1_us / (t1_us + (channels - 1) * per_wire_us) if channels > 1 else 1.0
+    out |= {
+        "ratio_board": round(ratio, 2),
+        "ratio_board_of_n": round(ratio / channels, 3),
+        "channel_vs_row": round(tps["board"] / tps["one_wire_rows"], 3),
+        "channel_vs_row_4_boards": round(tps["boards_4"] / tps["one_wire_rows_4"], 3),
+        "one_wire_board_us_per_period": round(t1_us, 1),
+        "channel_us_per_period": round((best["board"] - best["one_wire_board"]) / n_periods * 1e6
+                                       / max(channels - 1, 1), 2),
+        "physics_us_per_period": {"one_wire": round(phys_1, 2), f"{channels}_wires": round(phys_c, 2),
+                                  "per_further_wire": round(per_wire_us, 2)},
+        "ratio_ceiling_physics": round(ceiling, 2),
+    }
+    out["load_average"]["after"] = _load_average()
+    return out
+
+
 def _load_average() -> list[float] | None:
     """The 1, 5 and 15 minute load averages (None where the OS has none)."""
     try:
@@ -219,4 +301,4 @@ def _load_average() -> list[float] | None:
         return None
 
 
-__all__ = ["bench_campaign", "one_core", "thesis_specs"]
+__all__ = ["bench_campaign", "bench_channels", "one_core", "thesis_specs"]

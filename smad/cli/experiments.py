@@ -258,12 +258,20 @@ def _campaign_cmd(args: argparse.Namespace) -> int:
 
 
 def _bench_campaign_cmd(args: argparse.Namespace) -> int:
-    from smad.bench.campaign import bench_campaign
+    from smad.bench.campaign import bench_campaign, bench_channels
     from smad.experiments.trial import jsonable
 
     cfg = config_from_args(args)
-    result = bench_campaign(cfg, trials=args.trials, jobs_levels=list(args.jobs), pool_trials=args.pool_trials,
-                            seed=args.seed)
+    if args.channels_only:
+        if cfg.channel_count < 2:
+            raise SystemExit("smad bench campaign --channels-only: needs a multi-channel config "
+                             "(e.g. --config config/quad.yaml)")
+        result = {"channels": bench_channels(cfg, seed=args.seed)}
+    else:
+        result = bench_campaign(cfg, trials=args.trials, jobs_levels=list(args.jobs), pool_trials=args.pool_trials,
+                                seed=args.seed)
+        if cfg.channel_count > 1:
+            result["channels"] = bench_channels(cfg, seed=args.seed)
     if args.json:
         print(json.dumps(jsonable(result)))
     else:
@@ -622,6 +630,10 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
     b.add_argument("--pool-trials",
                    type=number(int, 1), default=32, help="trials timed at each --jobs level (default 32)")
     b.add_argument("--seed", type=number(int, 0), default=0)
+    b.add_argument("--channels-only", action="store_true",
+                   help="with a multi-channel --config: only the channel figures (one C-channel board against one "
+                        "one-wire board and against C lockstep rows, and the physics ceiling of that ratio), "
+                        "which a multi-channel config otherwise adds under 'channels'")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.set_defaults(func=_bench_campaign_cmd)
 

@@ -198,6 +198,10 @@ def strain_stats(strain: np.ndarray, mask: np.ndarray) -> StrainStats:
 
 
 def maintenance_mask(state: Sequence[str] | np.ndarray, name: str = "MAINTAIN") -> np.ndarray:
+    codes = getattr(state, "state_codes", None)
+    if codes is not None:   # a simulated trial's column (smad.sim.loop.StateColumn): its states coded
+        names = state.state_names   # type: ignore[union-attr]
+        return np.array([s == name or s.endswith("." + name) for s in names], dtype=bool)[codes]
     # a trial has a handful of distinct states over thousands of records: test each one once
     hit = {s: str(s) == name or str(s).endswith("." + name) for s in set(state)}
     return np.fromiter(map(hit.__getitem__, state), dtype=bool, count=len(state))

@@ -55,6 +55,14 @@ _BATCH_COLUMNS = ("duty", "truth_temp_c", "truth_xi_m", "truth_stress_mpa", "tru
                   "truth_tamb_c", "truth_power_w")
 
 
+class StateColumn(list):
+    """SimResult.state where the steady step ran: the states as str, as ever, and also as int8 codes into
+    `state_names`, so a mask over one state costs no per-period Python (metrics.maintenance_mask)."""
+
+    state_codes: np.ndarray
+    state_names: tuple[str, ...]
+
+
 @dataclass
 class SimResult:
     """One row per 25 Hz period. truth_* is ground truth: for metrics, never fed to a controller."""
@@ -153,7 +161,21 @@ class _Trial:
             merged = np.empty(n, dtype=object)
             merged[mask] = STATE_NAMES[codes[mask]]
             merged[others] = states
-            states = merged.tolist()
+            names = STATE_NAMES.tolist()
+            index = {name: j for j, name in enumerate(names)}
+            slow_codes = []
+            for name in states:     # the per-row path's few periods
+                j = index.get(name)
+                if j is None:
+                    j = index[name] = len(names)
+                    names.append(name)
+                slow_codes.append(j)
+            column = StateColumn(merged.tolist())
+            column.state_codes = np.empty(n, dtype=np.int8)
+            column.state_codes[mask] = codes[mask]
+            column.state_codes[others] = slow_codes
+            column.state_names = tuple(names)
+            states = column
             names = OBS_NAMES[:steady.obs_count(row)]
             fast_obs = steady.obs[:n, row, :len(names)]
             if all(tuple(o) == names for o in obs_rows):

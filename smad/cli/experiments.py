@@ -266,12 +266,12 @@ def _bench_campaign_cmd(args: argparse.Namespace) -> int:
         if cfg.channel_count < 2:
             raise SystemExit("smad bench campaign --channels-only: needs a multi-channel config "
                              "(e.g. --config config/quad.yaml)")
-        result = {"channels": bench_channels(cfg, seed=args.seed)}
+        result = {"channels_vs_one_wire": bench_channels(cfg, seed=args.seed)}
     else:
         result = bench_campaign(cfg, trials=args.trials, jobs_levels=list(args.jobs), pool_trials=args.pool_trials,
                                 seed=args.seed)
         if cfg.channel_count > 1:
-            result["channels"] = bench_channels(cfg, seed=args.seed)
+            result["channels_vs_one_wire"] = bench_channels(cfg, seed=args.seed)
     if args.json:
         print(json.dumps(jsonable(result)))
     else:
@@ -633,7 +633,7 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
     b.add_argument("--channels-only", action="store_true",
                    help="with a multi-channel --config: only the channel figures (one C-channel board against one "
                         "one-wire board and against C lockstep rows, and the physics ceiling of that ratio), "
-                        "which a multi-channel config otherwise adds under 'channels'")
+                        "which a multi-channel config otherwise adds under 'channels_vs_one_wire'")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.set_defaults(func=_bench_campaign_cmd)
 

@@ -202,11 +202,29 @@ def test_on_a_pair_the_hold_is_capped_at_sigma_max_and_the_threshold_not_re_read
             ctl._after_burst_entry()
             at_max = ctl.burst.hold_temp_c(ctl.stress_hi_mpa)
             assert ctl.t_ref_cap_c == (at_max if on_pair else ctl.t_hold_c), (name, on_pair)
-            assert ctl.t_hold_c < at_max < cfg.supervisor.wire_temp_max_c
-        ctl = make_controller(cfg, "fast-heat")
-        ctl.stress_est_mpa, ctl.c_scaling = 8.0, 1.0
-        ctl.inner.temp_c = ctl.t_on_c = 205.0
-        ctl.r_ohm = heating_resistance_scalar(ctl.model, 205.0, 250.0)     # the wire at 250 MPa, 205 C
-        ctl._reanchor_at_threshold()
-        moved = ctl.inner.temp_c - 205.0
-        assert (moved == 0.0) if on_pair else (moved < -20.0), (on_pair, moved)
+            assert ctl.t_hold_c < at_max <= ctl.burst.temp_limit_c
+        for name in ("fast-heat", "two-way"):   # on one wire under a dead weight both re-anchor at the threshold
+            ctl = make_controller(cfg, name)
+            ctl.stress_est_mpa, ctl.c_scaling = 8.0, 1.0
+            ctl.inner.temp_c = ctl.t_on_c = 205.0
+            ctl.r_ohm = heating_resistance_scalar(ctl.model, 205.0, 250.0)     # the wire at 250 MPa, 205 C
+            ctl._reanchor_at_threshold()
+            moved = ctl.inner.temp_c - 205.0
+            assert (moved == 0.0) if on_pair else (moved < -20.0), (name, on_pair, moved)
+
+
+def test_a_search_after_a_return_is_handed_over_at_the_models_peak_less_the_buffer() -> None:
+    # R not climbing keeps the search blind (the wire may still be cooling through its return) only until T~
+    # reaches f(sigma-hat) - T_buffer, where a prime at sigma-hat would hold the wire: in C from the model,
+    # not a multiple of T_buffer counted from wherever the search began
+    ctl = make_controller(pair_config(CycleSpec()), "two-way")
+    ctl.stress_est_mpa = ctl._primed_stress_mpa = 80.0
+    ctl.inner.temp_c, ctl.r_ohm = 60.0, 30.0
+    ctl._returning_since_k = 0
+    ctl._start_search(1000, [])
+    escape_c = ctl.inverse.t_peak_c(80.0) - ctl.t_buffer_c
+    assert ctl._search_escape_c == escape_c and not ctl._search_rose
+    for temp_c, handed_over in ((60.0, False), (escape_c - 0.01, False), (escape_c + 0.01, True)):
+        ctl.inner.temp_c = temp_c
+        ctl._search(1001, [])                 # R flat at 30 ohm: it never climbed
+        assert ctl._search_rose is handed_over, temp_c

@@ -15,8 +15,10 @@ PRECOOL  duty `allston.measure_duty` (just enough ON time to measure R) while th
 HOLD     C_inner holds that T_ref. The re-apply rule: whenever R rises δ above its running minimum
          again (the wire is transforming back: the model's h was too high, the ambient fell...),
          T_ref steps up by reapply_step_c; after each step the rule waits settle_s for the wire to
-         follow. T_ref never exceeds fast-heat's hold, so a false detection cannot heat the wire
-         past what fast-heat would hold it at. A wire that cools to its peak temperature f(σ̂)
+         follow. T_ref never exceeds fast-heat's hold at σ̂ (on a pair: at σ_max, which the burst's
+         construction keeps below the supervisor's limit less its margin), so a false detection cannot
+         heat T̃, what the supervisor reads, past that; the true temperature rests on the model's h, as
+         in every hold. A wire that cools to its peak temperature f(σ̂)
          without any R signature (no reverse onset found) is held there the same way.
 
 The hysteresis is what makes this pay: the reverse transformation starts tens of °C below the
@@ -99,7 +101,7 @@ class AllstonController(FastHeatController):
         # what its partner and the joint put on it, not the stress it was primed at (traced, tuning seed 101, C at
         # -25 °C: primed at σ̂ ≈ 8 MPa, held at 250 MPa; the cap at σ̂, 154 °C, lay below the reverse onset just
         # found at T̃ 157-166 °C, every re-apply was clipped while ξ went 0.08 -> 0.18). At σ_max (230 °C with
-        # the default range) it still bounds what a false detection can heat the wire to, below the supervisor's.
+        # the default range) it still bounds what a false detection can heat T̃ to, below the supervisor's.
         self.t_ref_cap_c = self.t_hold_c
         if self.on_pair:
             self.t_ref_cap_c = max(self.t_hold_c, self.burst.hold_temp_c(self.stress_hi_mpa))

@@ -44,26 +44,40 @@ def test_t_buffer_and_k_e_are_derived_from_the_load_change_the_detector_and_the_
         make_controller(with_overrides(CFG, {"controller.priming_v2.cusum_drift_c": 10.0}), "priming-v2")
 
 
-def test_the_load_on_slope_is_the_middle_of_the_band_the_buffer_and_the_strain_budget_allow() -> None:
-    # s = b - (T_buffer - U_s) / (2 dsigma), U_s the fall from the hold along the cooling minor
-    # branch that re-forms load_on_strain_pct: below b by what the budget is narrower than the buffer
+def test_the_load_on_slope_tolerates_the_same_open_loop_error_on_both_sides_of_the_strain_budget() -> None:
+    # s = b + (U_h - U_s)/(2 dsigma): the hold ends at du = (1 + s/kappa) eps - (b - s) dsigma, and the
+    # strain budget is spent U_s below the hold (cooling minor branch) and U_h above it (heating
+    # minor branch back toward the peak record): equal eps either way (docs/priming-v2.md)
+    from smad.plant.hysteresis import branch_xi
+
     cfg = with_overrides(CFG, {"plant.hysteresis": "madill-wang", "controller.psi_branch": "minor-loops"})
     ctl = make_controller(cfg, "priming-v2")
-    b = ctl.model.b_c_per_mpa
+    m = ctl.model
+    a, b, c = m.a_per_c, m.b_c_per_mpa, m.c_c
     ctl.stress_est_mpa, ctl.t_buffer_c = 101.0, ctl.t_buffer_nominal_c
     ctl.t_peak_c = ctl.inverse.t_peak_c(101.0)
     slope = ctl._load_on_slope()
-    f_slope = (ctl.inverse.t_peak_c(277.0) - ctl.inverse.t_peak_c(101.0)) / 176.0
-    assert f_slope < slope < b
-    u_s = 2.0 * ctl.load_step_mpa * (slope - b) + ctl.t_buffer_c       # U_s the slope implies
-    assert 2.0 < u_s < ctl.t_buffer_c
-    # as computed (docs/priming-v2.md, "The load-on slope's sign": not the symmetric point): a wider
-    # buffer or a tighter strain budget moves it further below b
-    ctl.t_buffer_c += 1.5
-    assert ctl._load_on_slope() < slope
+    u_r = ctl.t_peak_c - b * 101.0
+    xi_r = ctl.inverse.xi_heat(ctl.t_peak_c, 101.0)
+    u_h = u_r - ctl.t_buffer_c
+    xi_h = branch_xi(u_h, u_r, xi_r, -np.inf, 1.0, a, c, 0.0 + ctl.cooling_shift_c)
+    kappa = ctl.inverse.frozen_temp_per_stress(xi_r)
+    gain, bias = 1.0 + slope / kappa, -(b - slope) * ctl.load_step_mpa
+    budget = ctl.load_on_strain_pct / ctl.strain_per_xi_pct
+    # the largest eps either way, found by stepping the end of the hold along the model's branches
+    hot = (np.arange(0.0, 6.0, 0.001) * gain + bias)
+    cold = (-np.arange(0.0, 6.0, 0.001) * gain + bias)
+    lost = xi_h - np.array([branch_xi(u_h + x, u_h, xi_h, u_r, xi_r, a, c, ctl.cooling_shift_c) for x in hot])
+    gained = np.array([branch_xi(u_h + x, u_r, xi_r, -np.inf, 1.0, a, c, ctl.cooling_shift_c) for x in cold]) - xi_h
+    eps_hot = np.arange(0.0, 6.0, 0.001)[np.argmax(lost >= budget)]
+    eps_cold = np.arange(0.0, 6.0, 0.001)[np.argmax(gained >= budget)]
+    assert eps_hot > 1.0 and eps_hot == pytest.approx(eps_cold, abs=0.01)
+    # the heating side's budget is spent before the resume point: no transformation inside the band
+    assert eps_hot * gain + bias < ctl.t_buffer_c
+    # a tighter strain budget narrows both sides alike and leaves the hold near b
     tight = make_controller(with_overrides(cfg, {"controller.priming_v2.load_on_strain_pct": 0.02}), "priming-v2")
     tight.stress_est_mpa, tight.t_buffer_c, tight.t_peak_c = 101.0, tight.t_buffer_nominal_c, ctl.t_peak_c
-    assert tight._load_on_slope() < slope
+    assert abs(tight._load_on_slope() - b) < 0.005
 
 
 def test_clamps_colder_than_the_wire_widen_the_buffer_by_the_fin_solution() -> None:
@@ -193,6 +207,15 @@ def test_a_load_going_on_keeps_the_heat_and_moves_the_hold_up_with_the_stress(pl
     assert run.metrics["load_on_strain_pct"] < 0.1
     # held without a new search, a little lower than after a prime (σ̂ is read from R, docs/priming-v2.md)
     assert not run.metrics["unintended_actuation"] and run.metrics["t_ad_s"] <= 0.3
+    if plant == "madill-wang":
+        # the minor-loop belief starts again at the new stress: no jump where LOAD_ON ends, and it
+        # follows T̃ afterwards (held, it read the martensite the held wire re-forms as heat)
+        phase = np.asarray(run.sim.observables["phase_code"])
+        xi_est = np.asarray(run.sim.observables["xi_est"])
+        end = int(np.flatnonzero(phase == 3)[-1])
+        assert abs(xi_est[end + 1] - xi_est[end]) < 0.003
+        after = xi_est[end + 1:end + 50]
+        assert np.ptp(after[np.isfinite(after)]) > 1e-4
 
 
 @pytest.mark.parametrize(("condition", "stress", "seed"), [

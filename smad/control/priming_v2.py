@@ -29,9 +29,10 @@ What changes is how MAINTAIN knows where the wire is (thesis chapter 8; docs/pri
    transformation (Clausius–Clapeyron), so cooling would let the wire re-form martensite. The
    heat is kept: what the observer did about the rise is undone, σ̂ follows the thermometer at its
    frozen-branch slope ((∂R/∂σ)/(∂R/∂T)) while the load moves, the hold moves up with σ̂ by a slope
-   just below b (so u = T − bσ stays about where it was; _load_on_slope computes it), and the wire
-   is held there without a new search (primed at the lighter load, it is
-   already past the heavier load's peak fraction). The state stays MAINTAIN; the observable
+   s ≈ b (so u = T − bσ stays about where it was; _load_on_slope derives it from the strain budget
+   either side of the hold), and the wire is held there without a new search (primed at the lighter
+   load, it is already past the heavier load's peak fraction), with the minor-loop belief started
+   again at the new stress. The state stays MAINTAIN; the observable
    `phase_code` tells the sub-phase (0 hold, 1 cool, 2 search, 3 load-on) and every step is logged
    as a transition.
 3. **T_buffer and K_e are derived, not tuned** (chapter 8, third point):
@@ -223,7 +224,7 @@ class PrimingV2Controller(PrimingController):
         self._own_correction_c = self._prev_correction_c = 0.0   # what the observer moved T̃ by
         self._own_correction_w = 0.0     # ... and P_d by, this period
         self._load_on_ref_c = 0.0        # LOAD_ON: the innovation that held before the load went on
-        self._loops_paused = False       # minor-loop belief held since a load went on (until trg.R)
+        self._xi_offset = 0.0            # ξ̂ − the minor-loop belief restarted after a load went on
         self._reset_rise_run()
 
     def _set(self, state: State) -> None:
@@ -254,7 +255,7 @@ class PrimingV2Controller(PrimingController):
             self.phase = HOLD
 
     def _enter_maintain(self, k: int, transitions: list[Transition]) -> None:
-        self._loops_paused = False
+        self._xi_offset = 0.0
         super()._enter_maintain(k, transitions)
         # The buffer is counted from the peak record, not from the hottest point the search reached
         # (0-3 °C above it, where the wire would resume transforming): counting from the hottest
@@ -333,11 +334,11 @@ class PrimingV2Controller(PrimingController):
         r_model = self.r_ohm / self.c_scaling
         self.r_old_ohm = r_model
         loops = self.loops
-        if loops is not None and self.phase != LOAD_ON and not self._loops_paused:
+        if loops is not None and self.phase != LOAD_ON:
             # psi_branch: minor-loops: the held wire re-forms martensite on the cooling minor branch
             # (R rises: a frozen-fraction thermometer would read it as heat and hold the wire ever
             # cooler); the fraction at the ON window from the model's minor loops on T̃
-            self.xi_est = loops.move(self.t_on_c, self.stress_est_mpa)
+            self.xi_est = loops.move(self.t_on_c, self.stress_est_mpa) + self._xi_offset
         # Past the point where the frozen branch meets the heating branch R falls as the wire heats,
         # so there the frozen-branch reading is a lower bound of the true temperature: it is used as
         # it is (capping it would read the wire cooler, the unsafe direction).
@@ -347,9 +348,9 @@ class PrimingV2Controller(PrimingController):
         self.innovation_c = e
         if self.phase != HOLD:
             # (while a load goes on ξ̂ is held: a change of the reading is then stress alone)
-            if loops is not None and self.phase != LOAD_ON and not self._loops_paused:
+            if loops is not None and self.phase != LOAD_ON:
                 loops.move(self.t_top_c, self.stress_est_mpa)
-                self.xi_est = loops.move(self.inner.temp_c, self.stress_est_mpa)
+                self.xi_est = loops.move(self.inner.temp_c, self.stress_est_mpa) + self._xi_offset
             return
         inner = self.inner
         if e < 0.0 and self.cusum_lo > 0.5 * self.cusum_alarm_fall_c:
@@ -371,10 +372,10 @@ class PrimingV2Controller(PrimingController):
             inner.disturbance_w += correction_w
         self._own_correction_c = correction_c
         self._own_correction_w = correction_w
-        if loops is not None and not self._loops_paused:
+        if loops is not None:
             # the rest of the period's path (top of the ON window, the next period's start), corrected
             loops.move(self.t_top_c + correction_c, self.stress_est_mpa)
-            self.xi_est = loops.move(inner.temp_c, self.stress_est_mpa)
+            self.xi_est = loops.move(inner.temp_c, self.stress_est_mpa) + self._xi_offset
             return
         # the fraction only falls, and only where the (corrected) hottest point meets the heating branch
         xi_top = inv.xi_heat(self.t_top_c + correction_c, self.stress_est_mpa)
@@ -447,12 +448,26 @@ class PrimingV2Controller(PrimingController):
         if waited_s >= self.cool_max_s or (waited_s >= self.cool_min_s and self.quiet_periods >= self.settle_periods):
             # Not searched again: the wire primed at the lighter load has already transformed past
             # the heavier load's peak fraction, so finding the new R peak would transform it further.
-            # Until the next trg.R the fraction is held (the minor-loop belief, moved from its old
-            # reversal points with the new σ̂, jumps by ~0.02 and the thermometer with it by ~3 °C):
-            # martensite the held wire re-forms then reads as heat, the safe direction.
-            self._loops_paused = True
             self._set_phase(HOLD, k, transitions, "load settled: holding at the new stress")
             self._anchor()
+            self._restart_belief()
+
+    def _restart_belief(self) -> None:
+        """After a load has gone on: the minor-loop belief starts again at the new stress, with ξ̂
+        kept where LOAD_ON left it (σ̂ was read with it) and only its changes taken from the model.
+
+        Held instead, the belief reads martensite the held wire re-forms as heat: each °C the wire
+        cools re-forms dξ/du ≈ 0.003 of it, which moves R as (∂R/∂ξ)/(∂R/∂T) ≈ 190 °C per unit of ξ
+        does, so the thermometer reads ≈0.6 °C of heat per °C of cooling and the loop cools the wire
+        1/(1 − 0.6) ≈ 2.5 times as far as whatever moved it (docs/priming-v2.md, "C/l2h's slow t_AD").
+        The wire's history in the model: heated on the major branch to the peak record at the new
+        σ̂ (the hold's reversal point), cooled to T̃; the belief moved from its old reversal points
+        with the new σ̂ would jump by ~0.02 instead (the thermometer by ~3 °C toward cooler)."""
+        loops = self.loops
+        if loops is None or not math.isfinite(self.xi_est):
+            return
+        loops.start(self.t_peak_c, self.stress_est_mpa)
+        self._xi_offset = self.xi_est - loops.move(self.inner.temp_c, self.stress_est_mpa)
 
     def _follow_stress(self, on_c: float) -> float:
         """σ̂ such that this record's R reads on_c + the pre-load innovation; returns how far (°C of
@@ -465,37 +480,44 @@ class PrimingV2Controller(PrimingController):
         return moved_c
 
     def _load_on_slope(self) -> float:
-        """°C of hold per MPa of σ̂ while a load goes on: s = b − (T_buffer − U_s)/(2Δσ), clamped to [0, b].
+        """°C of hold per MPa of σ̂ while a load goes on: s = b + (U_h − U_s)/(2Δσ), at least 0.
 
-        σ̂ is read from R, so an error ε of the open-loop T̃ while the load moves (R cannot tell it
-        from stress) reads as ε/κ of stress (κ = frozen_temp_per_stress) and ends the hold at
-        Δu = (1 + s/κ)·ε − (b − s)·Δσ in u = T − bσ. Δu must stay below T_buffer (no transformation)
-        and above −U_s, the fall along the model's cooling minor branch from this hold that re-forms
-        load_on_strain_pct of strain. This s ends the hold (T_buffer − U_s)/2 colder than b would,
-        which leaves more ε on the transforming side; it is NOT the slope that tolerates the same ε
-        either way (that one, b + (T_buffer − U_s)/(2Δσ), lies above b): the sign was found wrong in
-        review after the report ran on it, and it is kept as reported (docs/priming-v2.md, "The
-        load-on slope's sign"; docs/priming_v2_limits.py prints the tolerances)."""
+        The criterion is the load-on strain budget, load_on_strain_pct of transformation strain either
+        way (issue 13 counts max|ξ − ξ(ramp start)|), with the same tolerance for an error ε of the
+        open-loop T̃ on both sides. σ̂ is read from R, so ε reads as ε/κ of stress (κ =
+        frozen_temp_per_stress) and ends the hold at Δu = (1 + s/κ)·ε − (b − s)·Δσ in u = T − bσ.
+        Colder, the wire re-forms martensite down the model's cooling minor branch from the peak
+        record through the hold: the budget is spent U_s below the hold. Hotter, it transforms up
+        the heating minor branch from the hold back toward the peak record: the budget is spent U_h
+        above it (at most T_buffer, where the wire resumes the major branch). Equal ε either way,
+        (U_h − bias)/g = (U_s + bias)/g with bias = −(b − s)·Δσ, gives bias = (U_h − U_s)/2
+        (docs/priming-v2.md, "The load-on slope")."""
         m = self.model
         a, b, c = m.a_per_c, m.b_c_per_mpa, m.c_c
         sigma = self.stress_est_mpa
         u_r = self.t_peak_c - b * sigma
         if not math.isfinite(u_r):
             return b
+        u_s, u_h = self._load_on_budget_c(a, b, c, sigma, u_r)
+        return max(b + (u_h - u_s) / (2.0 * self.load_step_mpa), 0.0)
+
+    def _load_on_budget_c(self, a: float, b: float, c: float, sigma: float, u_r: float) -> tuple[float, float]:
+        """(U_s, U_h): how far in u below and above the hold the wire re-forms, or transforms,
+        load_on_strain_pct of strain, on the model's minor branches through the peak record
+        (u_r, ξ_r) and the hold T_buffer below it."""
         xi_r = self.inverse.xi_heat(self.t_peak_c, sigma)
         off = self.cooling_shift_c + (b - self.cooling_b_c_per_mpa) * sigma
         u_h = u_r - self.t_buffer_c
         xi_h = branch_xi(u_h, u_r, xi_r, -math.inf, 1.0, a, c, off)
         budget = self.load_on_strain_pct / self.strain_per_xi_pct
-        lo, hi = 0.0, 60.0
-        for _ in range(40):        # U_s by bisection: ξ rises monotonically as the wire cools
-            mid = 0.5 * (lo + hi)
-            if branch_xi(u_h - mid, u_r, xi_r, -math.inf, 1.0, a, c, off) - xi_h < budget:
-                lo = mid
-            else:
-                hi = mid
-        slope = b - (self.t_buffer_c - lo) / (2.0 * self.load_step_mpa)
-        return min(max(slope, 0.0), b)
+
+        def cooling(x: float) -> float:      # martensite re-formed x below the hold
+            return branch_xi(u_h - x, u_r, xi_r, -math.inf, 1.0, a, c, off) - xi_h
+
+        def heating(x: float) -> float:      # martensite gone x above the hold, toward the peak record
+            return xi_h - branch_xi(u_h + x, u_h, xi_h, u_r, xi_r, a, c, off)
+
+        return _first_reaching(cooling, budget, 60.0), _first_reaching(heating, budget, self.t_buffer_c)
 
     def _temp_per_mpa(self) -> float:
         return self.inverse.frozen_temp_per_stress(self.xi_est)
@@ -505,7 +527,7 @@ class PrimingV2Controller(PrimingController):
         # not clipped to the design range: the thermometer needs the stress its reading implies (the
         # anchor's σ̂ carries the detected peak's offset), and LOAD_ON's bookkeeping assumes σ̂ moved
         new = max(stress_mpa, 0.0)
-        # Moved along load_on_slope_c_mpa (_load_on_slope: a little below the Clausius–Clapeyron b)
+        # Moved along load_on_slope_c_mpa (_load_on_slope: within 0.002 °C/MPa of the Clausius–Clapeyron b)
         self.t_peak_c += self.load_on_slope_c_mpa * (new - self.stress_est_mpa)
         self.stress_est_mpa = new
 
@@ -549,6 +571,21 @@ class PrimingV2Controller(PrimingController):
         obs["reprimes"] = float(self.reprimes)
         obs["t_buffer_c"] = self.t_buffer_c
         return obs
+
+
+def _first_reaching(f: Any, level: float, limit: float) -> float:
+    """Smallest x in [0, limit] with f(x) >= level for an f that rises with x (limit if none), by
+    bisection to ~1e-9 of limit."""
+    if f(limit) < level:
+        return limit
+    lo, hi = 0.0, limit
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        if f(mid) < level:
+            lo = mid
+        else:
+            hi = mid
+    return hi
 
 
 def _frozen_branch_temp_c(inv: Any, r_model_ohm: float, stress_mpa: float, xi_m: float) -> float:

@@ -4,12 +4,14 @@
     .venv/bin/python docs/priming_v2_limits.py [DIR ...]
     .venv/bin/python docs/priming_v2_limits.py --holds SEED
     .venv/bin/python docs/priming_v2_limits.py --load-on SEED [TRIALS]
+    .venv/bin/python docs/priming_v2_limits.py --where SEED [TRIALS]
 
 Without DIR: the SV floor (the plant's minor loops, the config's numbers) and the spread that the
 40 ms period alone gives setting means of n trials. With campaign DIRs (`smad sim campaign --out
 DIR`): also t_AD against the distance to the R peak at the command, from their trials.csv. With
 --holds SEED: one condition-A trial per setting of that campaign seed, run here, SV_min against what
 the minor loops predict for its own hold, the true temperature's wander and the thermometer's noise.
+With --where SEED: that campaign seed's C/l2h trials, run here, the margin at the command taken apart.
 Nothing is typed in: every number comes from the config, the plant's own hysteresis kernel, or rows.
 """
 
@@ -80,7 +82,8 @@ def load_on_band(cfg) -> list[str]:
     b * (the load moved by then), and the wire re-forms martensite down its cooling minor branch.
     After it, sigma-hat is read from R, so an error eps of the open-loop T-tilde while the load moves
     ends the hold at du = (1 + s/kappa)*eps - (b - s)*dsigma for a hold slope s (C/MPa): it must stay
-    below T_buffer (no transformation) and above -U_s (the fall that re-forms load_on_strain_pct)."""
+    below U_h (the rise that transforms load_on_strain_pct back toward the peak record; T_buffer is
+    where the wire resumes its major branch) and above -U_s (the fall that re-forms it)."""
     ph = cfg["plant"]["phase"]
     a, b, c = ph["a_per_c"], ph["b_c_per_mpa"], ph["c_c"]
     st = cfg["plant"]["strain"]
@@ -108,19 +111,23 @@ def load_on_band(cfg) -> list[str]:
         strain = (branch_xi(u_h - fall, u_r, xi_r, -math.inf, 1.0, a, c, off) - xi_h) * eps_m
         mark = " (the config's)" if alarm == ctl.cusum_alarm_rise_c else ""
         out.append(f"| {alarm:.1f} C{mark} | {k} | {moved:.1f} MPa | {fall:.2f} C | {strain:.3f} % |")
-    u_s = 0.0
-    while (branch_xi(u_h - u_s - 0.01, u_r, xi_r, -math.inf, 1.0, a, c, off) - xi_h) * eps_m < 0.05:
-        u_s += 0.01
+    # the strain budget either side of the hold, on the controller's own minor branches (per unit of
+    # xi at its strain_per_xi_pct): U_s below it re-forms, U_h above it transforms, load_on_strain_pct
+    u_s, u_h = ctl._load_on_budget_c(a, b, c, s0, u_r)
     f_slope = (inv.t_peak_c(s0 + ds) - inv.t_peak_c(s0)) / ds
-    out += ["", f"kappa = {kappa:.3f} C/MPa, T_buffer = {ctl.t_buffer_c:.2f} C, U_s = {u_s:.2f} C "
-            f"(0.05 % of strain from the hold at {s0:.0f} MPa), dsigma = {ds:.0f} MPa:", "",
+    out += ["", f"kappa = {kappa:.3f} C/MPa, T_buffer = {ctl.t_buffer_c:.2f} C, dsigma = {ds:.0f} MPa; the strain "
+            f"budget ({ctl.load_on_strain_pct} % either way) is spent U_s = {u_s:.2f} C below the hold at {s0:.0f} MPa "
+            f"(cooling minor branch) and U_h = {u_h:.2f} C above it (heating minor branch toward the peak record):", "",
             "| hold slope s | du per C of eps (1 + s/kappa) | du at eps = 0 | eps tolerated, wire hotter than T-tilde "
-            "| eps tolerated, wire colder |", "|---|---|---|---|---|"]
-    for name, slope in (("f (the model's peak)", f_slope), ("priming-v2's (_load_on_slope)", ctl._load_on_slope()),
+            "(to U_h; to T_buffer) | eps tolerated, wire colder (to -U_s) |", "|---|---|---|---|---|"]
+    third = b - (ctl.t_buffer_c - u_s) / (2.0 * ds)
+    for name, slope in (("f (the model's peak)", f_slope),
+                        ("the third pass's, b - (T_buffer - U_s)/(2 dsigma)", third),
+                        ("priming-v2's (_load_on_slope), b + (U_h - U_s)/(2 dsigma)", ctl._load_on_slope()),
                         ("b (Clausius-Clapeyron)", b)):
         gain, bias = 1.0 + slope / kappa, -(b - slope) * ds
         out.append(f"| {name}: {slope:.4f} C/MPa | {gain:.2f} | {bias:+.2f} C "
-                   f"| {(ctl.t_buffer_c - bias) / gain:+.2f} C "
+                   f"| {(u_h - bias) / gain:+.2f} C; {(ctl.t_buffer_c - bias) / gain:+.2f} C "
                    f"| {-(u_s + bias) / gain:+.2f} C |")
     return out
 
@@ -223,8 +230,56 @@ def holds(cfg, seed: int) -> list[str]:
     return out
 
 
+def where_the_time_goes(cfg, seed: int, trials: int) -> list[str]:
+    """C/l2h trials of campaign seed `seed`: the margin at the command (which the 60 C/s actuation
+    ramp must cover before R peaks) taken apart. u = T - b*sigma relative to the record before the
+    load; the thermometer's error (t_r - T) change from before the load to the command, and the part
+    of it that martensite the belief does not hold explains ((xi - xi-hat) * (dR/dxi)/(dR/dT))."""
+    from smad.experiments.conditions import condition_specs
+    from smad.experiments.trial import simulate_trials
+
+    b = cfg["plant"]["phase"]["b_c_per_mpa"]
+    ctl = make_controller(cfg, "priming-v2")
+    m = ctl.model
+    out = ["| trial | t_AD | margin at the command | T_buffer at the command | rise alarm after | u at the alarm "
+           "| eps over LOAD_ON (T-tilde - T) | u at LOAD_ON's end | u at the command | thermometer error change "
+           "| of it, xi not in xi-hat |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    specs = [s for s in condition_specs(cfg, "C", ["priming-v2"], trials, seed) if s.setting == "C/l2h"]
+    for run in simulate_trials(cfg, specs):
+        sim, mt = run.sim, run.metrics
+        ob = sim.observables
+        lo = np.flatnonzero(ob["phase_code"] == 3)
+        if lo.size == 0:
+            out.append(f"| {run.spec.trial} | {mt['t_ad_s']:.2f} s | no LOAD_ON |" + " |" * 8)
+            continue
+        t, sig, xi = sim.truth_temp_c, sim.truth_stress_mpa, sim.truth_xi_m
+        u = t - b * sig
+        i0 = int(np.searchsorted(sim.t_s, mt["stress_change_t_s"])) - 1
+        state = np.array([str(x) for x in sim.state])
+        ic = int(np.flatnonzero(np.char.endswith(state, "MAINTAIN"))[-1])
+        a0, a1 = lo[0], lo[-1]
+        eps = (ob["t_est_c"][a1] - t[a1]) - (ob["t_est_c"][i0] - t[i0])
+        err = (ob["t_r_c"][ic] - t[ic]) - (ob["t_r_c"][i0] - t[i0])
+        xi_hat = ob["xi_est"]
+        r_xi = (m.r0m_ohm - m.t0m_c * m.drm_dt_ohm_c + t[ic] * m.drm_dt_ohm_c) \
+            - (m.r0a_ohm - m.t0a_c * m.dra_dt_ohm_c + t[ic] * m.dra_dt_ohm_c) \
+            + sig[ic] * (m.drm_dstress_ohm_mpa - m.dra_dstress_ohm_mpa)
+        r_t = m.dra_dt_ohm_c + xi_hat[ic] * (m.drm_dt_ohm_c - m.dra_dt_ohm_c)
+        from_xi = ((xi[ic] - xi_hat[ic]) - (xi[i0] - xi_hat[i0])) * r_xi / r_t
+        out.append(f"| {run.spec.trial} | {mt['t_ad_s']:.2f} s | {mt['margin_at_command_c']:.1f} C "
+                   f"| {ob['t_buffer_c'][ic]:.2f} C | {(a0 - i0 - 1) * 0.04:.2f} s | {u[a0] - u[i0]:+.1f} C "
+                   f"| {eps:+.1f} C | {u[a1] - u[i0]:+.1f} C | {u[ic] - u[i0]:+.1f} C | {err:+.1f} C "
+                   f"| {from_xi:+.1f} C |")
+    return out
+
+
 def main(argv: list[str]) -> int:
     cfg = load_config()
+    if argv[:1] == ["--where"]:
+        seed, trials = int(argv[1]), int(argv[2]) if len(argv) > 2 else 12
+        print(f"**Where C/l2h's t_AD goes, campaign seed {seed}** (u relative to the record before the load):\n")
+        print("\n".join(where_the_time_goes(cfg, seed, trials)))
+        return 0
     if argv[:1] == ["--load-on"]:
         seed, trials = int(argv[1]), int(argv[2]) if len(argv) > 2 else 6
         print(f"**A load going on, C/l2h trials of campaign seed {seed}** (eps > 0: the wire ended hotter than "

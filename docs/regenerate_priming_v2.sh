@@ -40,7 +40,9 @@ if [ "${1:-}" = "oos" ]; then
     "$PY" docs/priming_v2_out_of_sample.py "tuning: seed 14=runs/oos-tune14" \
         "tuning: seed 14, 9 segments, clamps -40 C=runs/oos-tune14seg9" "seed 15=runs/oos-rep15" \
         "seed 16=runs/oos-rep16" "seed 15, 3 segments, clamps -5 C=runs/oos-seg3r15" \
-        "seed 16, 9 segments, clamps -40 C=runs/oos-seg9r16" "seed 15, cooling shift 25 C, b_cool 0.17=runs/oos-ml15"
+        "seed 16, 9 segments, clamps -40 C=runs/oos-seg9r16" "seed 15, cooling shift 25 C, b_cool 0.17=runs/oos-ml15" \
+        --beside "third pass (e4710be): seed 12=docs/priming-v2.md:seed 12" \
+        --beside "third pass (e4710be): seed 13=docs/priming-v2.md:seed 13"
     echo
     "$PY" docs/priming_v2_limits.py runs/oos-rep15 runs/oos-rep16 runs/oos-seg3r15 runs/oos-seg9r16 runs/oos-ml15
     echo

@@ -12,8 +12,9 @@
 #       the madill-wang default (REPORT_TRIALS per setting, default 21: 504 v2 trials a seed),
 #       segmented wires (the controller told the clamps' offset) and minor-loop parameters that differ
 #       from the controller's model (TRIALS per setting, default 6), printed as markdown, then what
-#       limits each goal (docs/priming_v2_limits.py on the same campaigns, and the tuning seed's
-#       load-on trials). The third pass's campaigns (tuning 7, report 12 and 13) are `oos3`.
+#       limits each goal (docs/priming_v2_limits.py on the same campaigns, the tuning seed's
+#       load-on trials and where their t_AD goes). The third pass's campaigns (tuning 7, report 12
+#       and 13; run from e4710be to reproduce its table) are `oos3`.
 set -eu
 cd "$(dirname "$0")/.."
 SMAD="${SMAD:-.venv/bin/smad}"
@@ -46,7 +47,9 @@ if [ "${1:-}" = "oos" ]; then
     echo
     "$PY" docs/priming_v2_limits.py runs/oos-rep15 runs/oos-rep16 runs/oos-seg3r15 runs/oos-seg9r16 runs/oos-ml15
     echo
-    exec "$PY" docs/priming_v2_limits.py --load-on 14 12
+    "$PY" docs/priming_v2_limits.py --load-on 14 12
+    echo
+    exec "$PY" docs/priming_v2_limits.py --where 14 12
 fi
 if [ "${1:-}" = "oos3" ]; then
     # the third pass (settings frozen at e4710be; run it from that commit to reproduce its table)

@@ -459,7 +459,9 @@ class PrimingV2Controller(PrimingController):
         Held instead, the belief reads martensite the held wire re-forms as heat: each °C the wire
         cools re-forms dξ/du ≈ 0.003 of it, which moves R as (∂R/∂ξ)/(∂R/∂T) ≈ 190 °C per unit of ξ
         does, so the thermometer reads ≈0.6 °C of heat per °C of cooling and the loop cools the wire
-        1/(1 − 0.6) ≈ 2.5 times as far as whatever moved it (docs/priming-v2.md, "C/l2h's slow t_AD").
+        1/(1 − 0.6) ≈ 2.5 times as far as whatever moved it. Restarted, it still follows only T̃, which
+        C_inner holds at T_ref, so most of that cooling is still read as heat (docs/priming-v2.md, "Where
+        C/l2h's t_AD goes": t_AD on the tuning seed the same before and after).
         The wire's history in the model: heated on the major branch to the peak record at the new
         σ̂ (the hold's reversal point), cooled to T̃; the belief moved from its old reversal points
         with the new σ̂ would jump by ~0.02 instead (the thermometer by ~3 °C toward cooler)."""
@@ -527,7 +529,7 @@ class PrimingV2Controller(PrimingController):
         # not clipped to the design range: the thermometer needs the stress its reading implies (the
         # anchor's σ̂ carries the detected peak's offset), and LOAD_ON's bookkeeping assumes σ̂ moved
         new = max(stress_mpa, 0.0)
-        # Moved along load_on_slope_c_mpa (_load_on_slope: within 0.002 °C/MPa of the Clausius–Clapeyron b)
+        # Moved along load_on_slope_c_mpa (_load_on_slope: within ~0.005 °C/MPa of the Clausius–Clapeyron b)
         self.t_peak_c += self.load_on_slope_c_mpa * (new - self.stress_est_mpa)
         self.stress_est_mpa = new
 

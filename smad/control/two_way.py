@@ -59,7 +59,7 @@ class TwoWayController(AllstonController):
         self._ramp_ref_c = math.nan
         self._prime_c_scaling = math.nan     # c_scaling and σ̂ of the last real prime (trg.R in PREHEAT or SEARCH)
         self._prime_stress_mpa = math.nan
-        self._rest_stress_mpa = math.nan     # σ̂ of the prime from cold (PREHEAT): the pair at rest, both wires martensite
+        self._rest_stress_mpa = math.nan     # σ̂ of the prime from cold (PREHEAT): the pair at rest, both martensite
         self._search_r_min_ohm = math.inf
         self._search_rise_ohm = 0.0
         self._search_escape_c = math.nan

@@ -23,7 +23,7 @@ from smad.loop.host_failsafe import REARM, TRIP
 from smad.loop.pipeline import FAULT_CLEAR, ControlPipeline
 from smad.loop.supervisor import Fault
 from smad.processing.record import PeriodRecord
-from smad.protocol.messages import AckResult
+from smad.protocol.messages import AckResult, BoardState
 from smad.sim.loop import TrialInput, simulate, simulate_many
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -145,3 +145,52 @@ def test_a_pipeline_refuses_a_group_fault_latched_twice() -> None:
     p.latch(Fault(GROUP_FAULT, "channel 2 faulted", {"channel": 2.0}), 0.0)
     p.latch(Fault("wire_break", "later"), 0.04)                         # a latched fault stays the first
     assert p.fault is not None and p.fault.name == GROUP_FAULT
+
+
+
+def test_a_quad_boards_shared_chamber_is_each_boards_own_and_advances_once_a_period() -> None:
+    # quad.yaml's channels are one kind of wire, so its boards take the fused period with the chamber and the
+    # thermocouple inside (EmulatedBoards.share_chambers): channel 1 of each board must still be that board's
+    # one-wire board bit for bit, a door opening and all (a door's chamber has state: advanced once a board)
+    doors = [Scenario(tamb_c=0.0, stress_mpa=189.0, door_openings=((0.2, 0.6),)),
+             Scenario(tamb_c=-15.0, stress_mpa=101.0, door_openings=((0.4, 0.9),))]
+    seeds = [[7, 1, 2, 3], [8, 4, 5, 6]]
+    quad = ChannelBoards(QUAD, [[d] * 4 for d in doors], seeds)
+    ones = [EmulatedBoards(load_config(), [d], [s[0]]) for d, s in zip(doors, seeds, strict=True)]
+    tamb_seen: list[set[int]] = [set(), set()]
+    for k in range(40):
+        b, _ = quad.run_period([0.3, 0.1, 0.2, 0.0] * 2)
+        for i, one in enumerate(ones):
+            a, _ = one.run_period([0.3])
+            assert np.array_equal(a[0], b[4 * i]), (k, i)                   # channel 1 of board i
+            assert all(np.array_equal(b["tamb_code"][4 * i], b["tamb_code"][4 * i + c]) for c in range(4))
+            tamb_seen[i].update(np.unique(a[0]["tamb_code"]).tolist())
+    assert all(len(seen) > 3 for seen in tamb_seen)       # the doors moved each chamber's thermocouple
+
+
+def test_the_compiled_firmware_start_matches_its_python_steps() -> None:
+    # start_period's latch-free steps run compiled; a firmware with a transport row takes the Python steps for
+    # every row: the two must give the same duties, states and counters, latches and re-arms included
+    rng = np.random.default_rng(3)
+    for rows, channels in ((1, 1), (3, 1), (1, 3), (4, 2)):
+        fast, slow = BoardFirmware(rows, channels=channels), BoardFirmware(rows, channels=channels)
+        slow._transport_rows = [0]          # no windows: the link stays up, but the Python steps run
+        for k in range(400):
+            a, b = fast.start_period(k, k * 0.04), slow.start_period(k, k * 0.04)
+            assert np.array_equal(a.duty, b.duty, equal_nan=True), (rows, channels, k)
+            assert [x.reason for x in a.latches] == [x.reason for x in b.latches], (rows, channels, k)
+            for name in ("state", "last_live", "stale_periods", "stale_duty", "failsafe_count"):
+                assert np.array_equal(getattr(fast, name), getattr(slow, name)), (name, rows, channels, k)
+            for r in range(rows):
+                if fast.state[r] != int(BoardState.ARMED) and rng.random() < 0.3:     # re-arm now and then
+                    token = int(fast.failsafe_count[r])
+                    assert fast.rearm(r, token, k) == slow.rearm(r, token, k)
+            if rng.random() < 0.85:        # a period without a duty now and then: the watchdog's case
+                ahead = int(rng.integers(-1, 4))
+                duties = rng.uniform(-0.1, 1.1, size=(rows, channels))
+                duties[rng.random(size=(rows, channels)) < 0.05] = np.nan
+                assert np.array_equal(fast.set_duties(k + ahead, duties), slow.set_duties(k + ahead, duties))
+            if rng.random() < 0.02:
+                r = int(rng.integers(rows))
+                fast.failsafe_request(r)
+                slow.failsafe_request(r)

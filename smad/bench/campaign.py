@@ -275,7 +275,8 @@ def bench_channels(cfg: Mapping[str, Any], repeats: int = 3, seed: int = 0) -> d
     ratio = tps["board"] / tps["one_wire_board"]
     n_periods = round(plan_for_controller(one, "priming").duration_s / one.timing.period_s)
     t1_us = best["one_wire_board"] / n_periods * 1e6
-    per_wire_us = (phys_c - phys_1) / max(channels - 1, 1)
+    # approximate: a constant duty, and one row's chamber advanced in Python where C rows' is compiled
+    per_wire_us = max((phys_c - phys_1) / max(channels - 1, 1), 0.0)
     ceiling = channels * t1_us / (t1_us + (channels - 1) * per_wire_us) if channels > 1 else 1.0
     out |= {
         "ratio_board": round(ratio, 2),

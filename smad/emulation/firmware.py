@@ -165,6 +165,7 @@ class BoardFirmware:
     def set_duties(self, period: int, duties: Sequence[float] | np.ndarray) -> np.ndarray:
         """Every row's host sends a duty for `period` now (set_duty for all rows at once: (rows,), or
         (rows, C) with channels); True where accepted."""
+        period = int(period)     # one compiled signature: a numpy integer would compile a second one mid-loop
         if not 0 < period - self.period <= 2:
             return np.zeros(self.rows, dtype=bool)
         d = np.asarray(duties, dtype=np.float64)
@@ -172,7 +173,7 @@ class BoardFirmware:
             raise ValueError(f"set_duties: {self.rows} row(s) of {self.channels} channel(s), got {d.shape}")
         ok = np.empty(self.rows, dtype=np.bool_)
         # compiled: with C channels the numpy steps (a range test, a reshape, an all over channels, two
-        # masked copies) cost ~30 us a period, a quarter of a one-wire board's whole simulated period
+        # masked copies) cost ~8.5 us a period more than one channel's (docs/experiments.md, "fourth round")
         _store_duties(np.ascontiguousarray(d).reshape(-1), self.channels, self.duty_max, self.state,
                       self._not_armed > 0, self.link_up, bool(self._transport_rows), period, self.period,
                       period % _SLOTS, self._slot_period, self._slot_duty_3d, self.last_live, ok)
@@ -231,6 +232,7 @@ class BoardFirmware:
         """The start of `period` at board time `t_s` (PROTOCOL.md §2.3 steps 1-3, every row).
 
         Called once per period for all rows: few numpy operations, whatever the number of rows."""
+        period = int(period)
         self.period = period
         for i in self._transport_rows:
             self.link_up[i] = not _inside(self._cut[i], t_s)

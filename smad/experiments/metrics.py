@@ -199,7 +199,7 @@ def strain_stats(strain: np.ndarray, mask: np.ndarray) -> StrainStats:
 
 def maintenance_mask(state: Sequence[str] | np.ndarray, name: str = "MAINTAIN") -> np.ndarray:
     codes = getattr(state, "state_codes", None)
-    if codes is not None:   # a simulated trial's column (smad.sim.loop.StateColumn): its states coded
+    if codes is not None and len(codes) == len(state):   # a simulated trial's column (StateColumn), coded
         names = state.state_names   # type: ignore[union-attr]
         return np.array([s == name or s.endswith("." + name) for s in names], dtype=bool)[codes]
     # a trial has a handful of distinct states over thousands of records: test each one once

@@ -171,6 +171,8 @@ class _Trial:
                     names.append(name)
                 slow_codes.append(j)
             column = StateColumn(merged.tolist())
+            if len(names) > np.iinfo(np.int8).max:
+                raise ValueError(f"{len(names)} state names do not fit the steady step's int8 codes")
             column.state_codes = np.empty(n, dtype=np.int8)
             column.state_codes[mask] = codes[mask]
             column.state_codes[others] = slow_codes

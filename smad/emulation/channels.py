@@ -18,11 +18,11 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
-from numba import njit
 
 from smad.chain.faults import FaultSpec
 from smad.config import Config, as_config
 from smad.emulation.board import EmulatedBoards, PeriodTruthRows, warm_kernels
+from smad.emulation.kernel import copy_thermocouple
 from smad.emulation.scenario import Scenario
 from smad.plant.environment import Ambient, AmbientRows
 from smad.plant.wire import WireTruthRows
@@ -117,7 +117,7 @@ class ChannelBoards:
             for kind_cfg, _ in kinds:
                 warm_kernels(kind_cfg)
             # and the thermocouple's copy, here rather than in a wall-clock board's first period
-            _copy_thermocouple(np.zeros((c_count, self.samples_per_period), dtype=SAMPLE_DTYPE), c_count)
+            copy_thermocouple(np.zeros((c_count, self.samples_per_period), dtype=SAMPLE_DTYPE), c_count)
 
     @property
     def t_s(self) -> float:
@@ -207,24 +207,10 @@ def _channel_slice(rows: np.ndarray, boards: int, channels: int) -> slice | None
 def _share_thermocouple(blocks: np.ndarray, boards: int, channels: int) -> None:
     """One thermocouple per board: every channel's sample carries channel 0's reading (its chain converts it)."""
     if blocks.flags.c_contiguous:
-        _copy_thermocouple(blocks, channels)
+        copy_thermocouple(blocks, channels)
     else:
         tc = blocks["tamb_code"].reshape(boards, channels, -1)
         tc[:, 1:] = tc[:, :1]
-
-
-@njit(cache=True, nogil=True)
-def _copy_thermocouple(blocks: np.ndarray, channels: int) -> None:
-    # compiled: numpy copies a field of the packed sample dtype element by element through its
-    # unaligned path, ~10x the cost of this loop (and of the rest of a board's bookkeeping)
-    rows, n = blocks.shape
-    for r in range(rows):
-        c = r % channels
-        if c == 0:
-            continue
-        first = r - c
-        for j in range(n):
-            blocks[r, j].tamb_code = blocks[first, j].tamb_code
 
 
 def _merge_truth(parts: Sequence[tuple[np.ndarray, PeriodTruthRows]], rows: int) -> PeriodTruthRows:

@@ -35,6 +35,21 @@ I_TICKS, I_DITHER, I_CONVECTION, I_FULL_SCALE, I_T_US_STEP, I_TC_CHANNELS = 0, 1
 
 
 @njit(cache=True, nogil=True)
+def copy_thermocouple(blocks: np.ndarray, channels: int) -> None:
+    """One thermocouple per board of C channels (rows b*C .. b*C + C-1): every channel's sample carries
+    channel 0's reading. Compiled: numpy copies a field of the packed sample dtype element by element
+    through its unaligned path, ~10x the cost of this loop (and of the rest of a board's bookkeeping)."""
+    rows, n = blocks.shape
+    for r in range(rows):
+        c = r % channels
+        if c == 0:
+            continue
+        first = r - c
+        for j in range(n):
+            blocks[r, j].tamb_code = blocks[first, j].tamb_code
+
+
+@njit(cache=True, nogil=True)
 def _inputs(
     t0_s: float, duty: np.ndarray, pwm_u: np.ndarray, chamber: bool, ch_setpoint: np.ndarray,
     ch_band: np.ndarray, ch_cycle: np.ndarray, ch_phase: np.ndarray, ch_static: np.ndarray,
@@ -75,16 +90,7 @@ def _outputs(
                   chain_p, transient_weight, ip[I_FULL_SCALE], blocks, first_seq, ip[I_T_US_STEP])
     channels = ip[I_TC_CHANNELS]
     if channels > 1:
-        # one thermocouple per board of C channels (rows b*C .. b*C + C-1): every channel's sample
-        # carries channel 0's reading, as smad.emulation.channels._copy_thermocouple copies it
-        n = blocks.shape[1]
-        for row in range(blocks.shape[0]):
-            c = row % channels
-            if c == 0:
-                continue
-            first = row - c
-            for j in range(n):
-                blocks[row, j].tamb_code = blocks[first, j].tamb_code
+        copy_thermocouple(blocks, channels)
 
 
 @njit(cache=True, nogil=True)

@@ -21,7 +21,7 @@ import numpy as np
 from numba import njit
 
 from smad.identify.choices import BRANCH_MODELS
-from smad.plant.hysteresis import DEPTH, _move, branch_ends, branch_value
+from smad.plant.hysteresis import DEPTH, _move, branch_ends, branch_value, quiet
 
 _PLAY, _MADILL_WANG = 0, 1
 
@@ -60,11 +60,21 @@ def _mean_xi(u_peak: np.ndarray, u_trough: np.ndarray, read_from: int, kind: int
                 x = min(x, _logistic(a * (u_peak[i, j] - c)))
                 x = max(x, _logistic(a * (u_trough[i, j] - c + off)))
             else:
-                _move(0, u_peak[i, j], stack_u, stack_xi, depth, extreme, a, c, off)
+                # the plant's branch_xi, with the branch's end values kept while the stack stands
+                # still: only while both moves are quiet. The depth alone does not say so: a period
+                # that wipes out the last loop (−2) and reverses twice (+2) ends at the same depth
+                # with a new reversal point on top (every period whose peak passes the last one)
+                moved = False
+                for u in (u_peak[i, j], u_trough[i, j]):
+                    d = depth[0]
+                    if quiet(u, d, stack_u[0, d - 1], stack_u[0, d - 2], extreme[0]):
+                        extreme[0] = u
+                    else:
+                        _move(0, u, stack_u, stack_xi, depth, extreme, a, c, off)
+                        moved = True
                 u = u_trough[i, j]
-                d = _move(0, u, stack_u, stack_xi, depth, extreme, a, c, off)
-                # the plant's branch_xi, with the branch's end values kept while the stack stands still
-                if d != d_branch:
+                d = depth[0]
+                if moved or d_branch < 0:
                     d_branch = d
                     heating, fs, fg, xs, xg = branch_ends(stack_u, stack_xi, 0, d, a, c, off)
                 x = branch_value(u, heating, fs, fg, xs, xg, a, c, off)

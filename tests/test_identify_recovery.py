@@ -86,3 +86,48 @@ def test_cooling_fit_recovers_the_cooling_branch(truth: dict, tmp_path_factory: 
     assert got.cooling_b_c_per_mpa == pytest.approx(p.cooling_b_c_per_mpa, rel=0.06)
     overlay = fits.cooling_overlay(got)["controller"]["model"]["phase"]
     assert set(overlay) == {"cooling_shift_c", "cooling_b_c_per_mpa"}
+
+
+def test_madill_wang_path_model_is_the_plant_s_rule_along_a_rippled_wandering_path() -> None:
+    """The fit's branch model (two points per period) against the plant's own stepping of the same
+    path (smad.plant.hysteresis.trace, no cached branch ends): a PWM ripple of 3 C on a slow wander
+    through the transformation, so peaks wipe out the last period's loop and the trough reverses again
+    at the same stack depth. Before the branch ends were refreshed on every non-quiet move the model
+    kept the previous peak's branch there: mean xi +0.003 high along such paths (c 0.3 C low)."""
+    from smad.plant.hysteresis import initial_state, trace
+
+    a, c, off = 0.07268, 101.77, 30.0
+    rng = np.random.default_rng(7)
+    n = 1500
+    walk = np.cumsum(rng.normal(0.0, 0.25, (12, n)), axis=1)
+    walk -= np.linspace(0.0, 1.0, n)[None, :] * walk[:, -1:]       # a wander that comes back
+    base = np.linspace(75.0, 125.0, 12)[:, None]
+    peak = base + 2.0 * np.sin(np.arange(n) / 40.0)[None, :] + walk
+    trough = peak - 3.0
+    got = mean_xi("madill-wang", peak, trough, 1000, a, c, np.full(12, off))
+    for i in range(12):
+        path = np.empty(2 * n)
+        path[0::2], path[1::2] = peak[i], trough[i]
+        su, sx, dep, ext = initial_state(1, np.array([trough[i, 0]]))
+        xi = np.empty(2 * n)
+        trace(path, su, sx, dep, ext, a, c, off, xi)
+        assert got[i] == pytest.approx(float(np.mean(xi[1::2][1000:])), abs=1e-12)
+
+
+def test_transformation_feedback_runs_a_path_hotter_only_where_it_transformed_more_than_its_own_hold() -> None:
+    """A draw whose fraction is its hold's own gets no extra heat (θ stays 0); one that transforms
+    more than the hold did draws more power (R_A < R_M), runs hotter and transforms further still."""
+    a, c, off = 0.07268, 101.77, 30.0
+    n = 400
+    t = 95.0 + 3.0 * np.sin(np.arange(n) / 15.0)
+    peak, trough = t[None, :] + 1.5, t[None, :] - 1.5
+    plain = mean_xi("madill-wang", peak, trough, 200, a, c, np.array([off]))[0]
+    per_period = np.empty(n)
+    for j in range(n):   # the path's own fraction at every period end
+        per_period[j] = mean_xi("madill-wang", peak[:, :j + 1], trough[:, :j + 1], j, a, c, np.array([off]))[0]
+    same = mean_xi("madill-wang", peak, trough, 200, a, c, np.array([off]), xi_own=per_period, kappa_c=30.0,
+                   alpha=0.875)[0]
+    assert same == pytest.approx(plain, abs=1e-12)
+    hotter = mean_xi("madill-wang", peak, trough, 200, a, c, np.array([off]), xi_own=np.ones(n), kappa_c=30.0,
+                     alpha=0.875)[0]
+    assert hotter < plain - 0.01

@@ -33,7 +33,8 @@ def _logistic(x: float) -> float:
 
 @njit(cache=True, nogil=True)
 def _mean_xi(u_peak: np.ndarray, u_trough: np.ndarray, read_from: int, kind: int, start_cold: bool,
-             a: float, c: float, cool_offset: np.ndarray, out: np.ndarray) -> None:
+             a: float, c: float, cool_offset: np.ndarray, xi_own: np.ndarray, kappa: float, alpha: float,
+             out: np.ndarray) -> None:
     rows, n = u_peak.shape
     stack_u = np.zeros((1, DEPTH))
     stack_xi = np.zeros((1, DEPTH))
@@ -55,29 +56,32 @@ def _mean_xi(u_peak: np.ndarray, u_trough: np.ndarray, read_from: int, kind: int
         d_branch = -1
         heating = False
         fs = fg = xs = xg = 0.0
+        theta = 0.0     # the estimate's response to this path's fraction differing from the hold's own
         for j in range(n):
             if kind == _PLAY:
-                x = min(x, _logistic(a * (u_peak[i, j] - c)))
-                x = max(x, _logistic(a * (u_trough[i, j] - c + off)))
+                x = min(x, _logistic(a * (u_peak[i, j] + theta - c)))
+                x = max(x, _logistic(a * (u_trough[i, j] + theta - c + off)))
             else:
                 # the plant's branch_xi, with the branch's end values kept while the stack stands
                 # still: only while both moves are quiet. The depth alone does not say so: a period
                 # that wipes out the last loop (−2) and reverses twice (+2) ends at the same depth
                 # with a new reversal point on top (every period whose peak passes the last one)
                 moved = False
-                for u in (u_peak[i, j], u_trough[i, j]):
+                for u in (u_peak[i, j] + theta, u_trough[i, j] + theta):
                     d = depth[0]
                     if quiet(u, d, stack_u[0, d - 1], stack_u[0, d - 2], extreme[0]):
                         extreme[0] = u
                     else:
                         _move(0, u, stack_u, stack_xi, depth, extreme, a, c, off)
                         moved = True
-                u = u_trough[i, j]
+                u = u_trough[i, j] + theta
                 d = depth[0]
                 if moved or d_branch < 0:
                     d_branch = d
                     heating, fs, fg, xs, xg = branch_ends(stack_u, stack_xi, 0, d, a, c, off)
                 x = branch_value(u, heating, fs, fg, xs, xg, a, c, off)
+            if kappa != 0.0:
+                theta = alpha * theta + (1.0 - alpha) * kappa * (xi_own[j] - x)
             if j >= read_from:
                 total += x
         out[i] = total / (n - read_from)
@@ -85,22 +89,32 @@ def _mean_xi(u_peak: np.ndarray, u_trough: np.ndarray, read_from: int, kind: int
 
 def mean_xi(
     kind: str, u_peak: np.ndarray, u_trough: np.ndarray, read_from: int, a_per_c: float, c_c: float,
-    cool_offset_c: np.ndarray, start_cold: bool = True,
+    cool_offset_c: np.ndarray, start_cold: bool = True, xi_own: np.ndarray | None = None, kappa_c: float = 0.0,
+    alpha: float = 0.0,
 ) -> np.ndarray:
     """Per path (row), the mean ξ at the period ends from period `read_from` on.
 
     u_peak, u_trough: (paths, periods) of T − b σ at the ON ends and the period ends;
     cool_offset_c: per path, how far the cooling branch lies below the heating one in u
-    (cooling_shift_c + (b − cooling_b) σ)."""
+    (cooling_shift_c + (b − cooling_b) σ).
+    xi_own (periods,), kappa_c, alpha: the transformation's electrothermal feedback. The paths are
+    one hold's estimate plus draws; the estimate holds the power of that hold's own fraction xi_own.
+    A path whose fraction x differs draws more power where it is lower (R_A < R_M), so it runs hotter
+    by θ, θ ← α θ + (1 − α) κ (xi_own − x) per step (κ: °C per unit of ξ, α: the wire's lag over a
+    step); kappa_c = 0: none."""
     if kind not in BRANCH_MODELS:
         raise ValueError(f"branch model {kind!r} is not one of {BRANCH_MODELS}")
     u_peak = np.ascontiguousarray(u_peak, dtype=np.float64)
     u_trough = np.ascontiguousarray(u_trough, dtype=np.float64)
     if u_peak.shape != u_trough.shape or not 0 <= read_from < u_peak.shape[1]:
         raise ValueError("u_peak and u_trough must have one shape, read_from inside it")
+    own = np.zeros(u_peak.shape[1]) if xi_own is None else np.ascontiguousarray(xi_own, dtype=np.float64)
+    if own.shape != (u_peak.shape[1],):
+        raise ValueError("xi_own must have one value per period of the paths")
     out = np.empty(u_peak.shape[0])
     _mean_xi(u_peak, u_trough, int(read_from), _PLAY if kind == "play" else _MADILL_WANG, bool(start_cold),
-             float(a_per_c), float(c_c), np.ascontiguousarray(cool_offset_c, dtype=np.float64), out)
+             float(a_per_c), float(c_c), np.ascontiguousarray(cool_offset_c, dtype=np.float64), own,
+             float(kappa_c) if xi_own is not None else 0.0, float(alpha), out)
     return out
 
 

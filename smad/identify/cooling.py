@@ -32,6 +32,8 @@ from smad.identify.holds import (
     electrothermal_gain,
     fit_branch,
     observed_wander,
+    own_fraction,
+    transformation_gain,
 )
 from smad.identify.phase import _PURE_WIDTHS, fit_phase, steady_points_of, xi_heating
 from smad.identify.steady import SteadyPoints
@@ -98,7 +100,11 @@ def fit_cooling(holds: Holds, branch_model: str, a_per_c: float, b_c_per_mpa: fl
             wander=NO_WANDER, steady_start=(shift0, bc0), note=f"{exc}; this is the steady fit (no wander modelled)",
         )
     gain = None if slopes is None else electrothermal_gain(holds, 1.0 - start.normalised, slopes)
-    paths = PathModel.build(holds, wander, observed, realisations, gain)
+    own = kappa = None
+    if slopes is not None:
+        own = own_fraction(holds, start.stresses_mpa, start.plateaus_mm)
+        kappa = transformation_gain(holds, slopes, gain)
+    paths = PathModel.build(holds, wander, observed, realisations, gain, own, kappa)
     rows = np.flatnonzero(np.abs(start.a_per_c * u_cool) < _PURE_WIDTHS + start.a_per_c * 2.0 * PURE_MARGIN_C)
 
     def predict(p: np.ndarray) -> np.ndarray:

@@ -68,8 +68,11 @@ def resistance_slopes(cfg: Mapping[str, Any], thermal: ThermalModel) -> Resistan
     processor: what the electrothermal feedback on T̂ needs (holds.electrothermal_gain)."""
     model_cfg = as_config(cfg).controller.model
     wire = WireModel.from_config(model_cfg)
+    step0 = float(wire.martensite_resistance_ohm(0.0, 0.0) - wire.austenite_resistance_ohm(0.0, 0.0))
+    step = (step0, wire.resistance_scale * (wire.drm_dt_ohm_c - wire.dra_dt_ohm_c),
+            wire.resistance_scale * (wire.drm_dstress_ohm_mpa - wire.dra_dstress_ohm_mpa))
     return ResistanceSlopes(wire.resistance_scale * wire.drm_dt_ohm_c, wire.resistance_scale * wire.dra_dt_ohm_c,
-                            thermal.sense_ohm)
+                            thermal.sense_ohm, step)
 
 
 def default_branch_model(cfg: Mapping[str, Any]) -> str:

@@ -168,6 +168,8 @@ class ResistanceSlopes:
     dr_dt_martensite_ohm_c: float
     dr_dt_austenite_ohm_c: float
     sense_ohm: float
+    # R_M − R_A = step[0] + step[1] T + step[2] σ: how far R falls as martensite turns to austenite
+    step_ohm: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 def electrothermal_gain(holds: Holds, xi: np.ndarray, slopes: ResistanceSlopes) -> np.ndarray:
@@ -183,6 +185,38 @@ def electrothermal_gain(holds: Holds, xi: np.ndarray, slopes: ResistanceSlopes) 
     ro = slopes.sense_ohm
     g = rise * (r - ro) / (r * (ro + r)) * dr_dt
     return np.where(np.isfinite(g), np.clip(g, 0.0, 1.0), 0.0)
+
+
+def own_fraction(holds: Holds, stresses_mpa: Sequence[float], plateaus_mm: Sequence[tuple[float, float]]
+                 ) -> np.ndarray:
+    """Per hold and period, the fraction the displacement shows against its set's plateaus
+    (d at ξ = 1, d at ξ = 0; a fit's), clipped to 0...1: the fraction whose power T̂ holds."""
+    lo = np.empty(len(holds.stress_mpa))
+    hi = np.empty_like(lo)
+    for s, (d_m, d_a) in zip(stresses_mpa, plateaus_mm, strict=True):
+        sel = np.isclose(holds.stress_mpa, s)
+        lo[sel], hi[sel] = d_m, d_a
+    return np.clip((holds.displacement_mm - hi[:, None]) / (lo - hi)[:, None], 0.0, 1.0)
+
+
+def transformation_gain(holds: Holds, slopes: ResistanceSlopes, gain: np.ndarray | None) -> np.ndarray:
+    """Per hold, κ: how far a path runs hotter (°C) per unit of ξ it has less than the hold's own
+    fraction, in steady state. T̂ is driven by the measured power, i.e. by the R of the hold's own
+    fraction; a path whose fraction is lower has R lower by (R_M − R_A) Δξ and draws more power:
+    κ = rise · (R − R_o)/(R (R_o + R)) · (R_M − R_A), divided by 1 + g (the wire's own fixed-fraction
+    feedback on that extra rise). 16-57 °C per unit of ξ in the transformation on the thesis plan: a
+    draw that transforms 0.02 more than the hold did runs ~0.6 °C hotter, and the hold's own hot
+    excursions, which advanced its fraction, ran that much hotter than the estimate plus the wander."""
+    r = holds.steady_mean(holds.resistance_ohm)
+    rise = holds.steady_mean(holds.on_mid_c - holds.tamb_c)
+    t = holds.steady_mean(holds.on_mid_c)
+    s0, s_t, s_s = slopes.step_ohm
+    step = s0 + s_t * t + s_s * holds.stress_mpa
+    ro = slopes.sense_ohm
+    kappa = rise * (r - ro) / (r * (ro + r)) * step
+    g = np.zeros_like(kappa) if gain is None else np.asarray(gain)
+    kappa = kappa / (1.0 + g)
+    return np.where(np.isfinite(kappa), kappa, 0.0)
 
 
 def with_feedback(w: np.ndarray, gain: float, period_s: float, wire_tau_s: float) -> np.ndarray:
@@ -215,15 +249,21 @@ class PathModel:
     block_peak_c: list[np.ndarray]  # per trial: (draws, blocks)
     block_trough_c: list[np.ndarray]
     read_block: int
+    block_xi_own: np.ndarray | None = None     # (trials, blocks): the hold's own fraction, block means
+    kappa_c: np.ndarray | None = None          # per trial: transformation_gain
+    block_alpha: np.ndarray | None = None      # per trial: the wire's lag over a block, exp(−Δt (1 + g)/τ_w)
 
     @classmethod
     def build(cls, holds: Holds, wander: Wander, observed: np.ndarray | None = None,
-              realisations: int = REALISATIONS, gain: np.ndarray | None = None) -> PathModel:
+              realisations: int = REALISATIONS, gain: np.ndarray | None = None,
+              xi_own: np.ndarray | None = None, kappa_c: np.ndarray | None = None) -> PathModel:
         """observed: paths of the relative deviation w = (T − T̂)/(T̂ − T_amb) seen in pure-phase
         holds (observed_wander), used as the draws of every trial (the `realisations` with the
         largest rise); None: draws of the fitted `wander` (h's fluctuation x through the wire's lag,
         y), as w = 1/(1 + y) − 1 (T − T_amb ∝ 1/h). gain: per trial, the electrothermal feedback on
-        T̂ (electrothermal_gain), applied to every draw; None: none."""
+        T̂ (electrothermal_gain), applied to every draw; None: none. xi_own (trials, periods) and
+        kappa_c (per trial): the feedback of the path's fraction on its power (own_fraction,
+        transformation_gain), run along each path inside the branch model; None: none."""
         k = realisations if wander.relative_std > 0.0 else 0
         if observed is not None:
             observed = observed[:realisations]
@@ -255,7 +295,13 @@ class PathModel:
             bpk.append(np.ascontiguousarray(pk))
             btr.append(np.ascontiguousarray(ttr[:, lead:].reshape(len(ttr), nb, BLOCK_PERIODS).min(axis=2)))
         read_block = max(0, (holds.steady_from - lead) // BLOCK_PERIODS)
-        return cls(holds, wander, runmax, bpk, btr, min(read_block, nb - 1))
+        own = alpha = None
+        if xi_own is not None and kappa_c is not None:
+            own = xi_own[:, lead:].reshape(len(xi_own), nb, BLOCK_PERIODS).mean(axis=2)
+            g = np.zeros(len(kappa_c)) if gain is None else np.asarray(gain)
+            alpha = np.exp(-BLOCK_PERIODS * holds.period_s * (1.0 + g) / holds.wire_tau_s)
+        return cls(holds, wander, runmax, bpk, btr, min(read_block, nb - 1), own,
+                   None if own is None else np.asarray(kappa_c, dtype=np.float64), alpha)
 
     def mean_xi(self, kind: str, rows: np.ndarray, a: float, b: float, c: float, cool_offset_c: np.ndarray,
                 heating_only: bool = True, spread: bool = False) -> np.ndarray:
@@ -273,7 +319,9 @@ class PathModel:
             else:
                 pk = self.block_peak_c[i] - bs
                 off = np.full(pk.shape[0], cool_offset_c[q])
-                per_draw = mean_xi(kind, pk, self.block_trough_c[i] - bs, self.read_block, a, c, off)
+                fb = {} if self.block_xi_own is None else {
+                    "xi_own": self.block_xi_own[i], "kappa_c": self.kappa_c[i], "alpha": self.block_alpha[i]}
+                per_draw = mean_xi(kind, pk, self.block_trough_c[i] - bs, self.read_block, a, c, off, **fb)
             out[q] = float(np.std(per_draw) if spread else np.mean(per_draw))
         return out
 
@@ -346,5 +394,5 @@ def fit_branch(
 
 __all__ = [
     "PURE_MARGIN_C", "REALISATIONS", "BranchFit", "Holds", "PathModel", "ResistanceSlopes", "electrothermal_gain",
-    "fit_branch", "holds_of", "observed_wander", "with_feedback",
+    "fit_branch", "holds_of", "observed_wander", "own_fraction", "transformation_gain", "with_feedback",
 ]

@@ -34,7 +34,16 @@ from scipy.optimize import curve_fit
 
 from smad.identify.branches import BRANCH_MODELS
 from smad.identify.choices import ESTIMATORS
-from smad.identify.holds import Holds, PathModel, ResistanceSlopes, electrothermal_gain, fit_branch, observed_wander
+from smad.identify.holds import (
+    Holds,
+    PathModel,
+    ResistanceSlopes,
+    electrothermal_gain,
+    fit_branch,
+    observed_wander,
+    own_fraction,
+    transformation_gain,
+)
 from smad.identify.steady import SteadyPoints
 from smad.identify.wander import NO_WANDER, Wander
 
@@ -204,7 +213,12 @@ def fit_phase_paths(
             start.note = f"{exc}; this is the steady fit (no wander modelled)"
             return start
     gain = None if slopes is None else electrothermal_gain(holds, 1.0 - start.normalised, slopes)
-    paths = PathModel.build(holds, wander, observed, REALISATIONS if realisations is None else realisations, gain)
+    own = kappa = None
+    if slopes is not None:
+        own = own_fraction(holds, start.stresses_mpa, start.plateaus_mm)
+        kappa = transformation_gain(holds, slopes, gain)
+    paths = PathModel.build(holds, wander, observed, REALISATIONS if realisations is None else realisations, gain,
+                            own, kappa)
     # trials far outside the transformation stay on a plateau whatever the candidate: ξ from u alone
     active = np.abs(a0 * (u_ss - c0)) < _PURE_WIDTHS + a0 * 2.0 * PURE_MARGIN_C
     rows = np.flatnonzero(active)

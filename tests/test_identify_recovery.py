@@ -5,7 +5,7 @@ fit puts c several °C low: the fraction follows the hottest excursion of a hold
 path fit (smad.identify.holds) must recover c within 1 °C and b within 5 %, and the cooling fit
 cooling_shift_c within 3 °C and cooling_b_c_per_mpa within 6 % (the spread measured over seeds,
 docs/identify.md). The plans here are the thesis's shape with every other duty (26 per stress,
-60 s holds); seed 31 was not used in designing the fits (design seeds 0-3, docs/identify.md).
+60 s holds); seed 31 was not used in designing the fits (design seeds 0-3 and 30, docs/identify.md).
 """
 
 from __future__ import annotations
@@ -64,8 +64,10 @@ def test_phase_fit_recovers_a_b_c_on_the_default_plant(truth: dict, tmp_path_fac
     assert got.a_per_c == pytest.approx(p.a_per_c, rel=0.1)
     # where the data are (the plan's mean stress) the branch is pinned down better than c, its
     # extrapolation to sigma = 0, which carries b's error times the lever arm (b and c anti-correlated)
+    # (0.5 C: ~1.5 of its standard error on this half plan; the code before the path model's two
+    # fixes, docs/identify.md, put it -0.82 C here, with c -0.04 C and b -2.5 %)
     branch, branch_err = got.branch_at_mean_stress()
-    assert branch == pytest.approx(p.c_c + p.b_c_per_mpa * got.mean_stress_mpa, abs=1.0)
+    assert branch == pytest.approx(p.c_c + p.b_c_per_mpa * got.mean_stress_mpa, abs=0.5)
     assert branch_err < 0.6 * got.stderr[2]
     assert got.correlation_b_c() < -0.7
     # the wander seen in the martensite holds is the plant's convection noise

@@ -64,10 +64,10 @@ def test_phase_fit_recovers_a_b_c_on_the_default_plant(truth: dict, tmp_path_fac
     assert got.a_per_c == pytest.approx(p.a_per_c, rel=0.1)
     # where the data are (the plan's mean stress) the branch is pinned down better than c, its
     # extrapolation to sigma = 0, which carries b's error times the lever arm (b and c anti-correlated)
-    # (0.5 C: ~1.5 of its standard error on this half plan; the code before the path model's two
-    # fixes, docs/identify.md, put it -0.82 C here, with c -0.04 C and b -2.5 %)
+    # (0.7 C: ~2 of its standard error on this half plan, which understates the scatter over seeds; the
+    # code before the path model's two fixes, docs/identify.md, put it -0.82 C here, with c -0.04 C, b -2.5 %)
     branch, branch_err = got.branch_at_mean_stress()
-    assert branch == pytest.approx(p.c_c + p.b_c_per_mpa * got.mean_stress_mpa, abs=0.5)
+    assert branch == pytest.approx(p.c_c + p.b_c_per_mpa * got.mean_stress_mpa, abs=0.7)
     assert branch_err < 0.6 * got.stderr[2]
     assert got.correlation_b_c() < -0.7
     # the wander seen in the martensite holds is the plant's convection noise

@@ -115,8 +115,8 @@ class TwoWayController(AllstonController):
         lies where T̃ does not get within the cap, the search starts ~0.6 s before a 5 s toggle and never finds
         the peak, and a mid-return actuation restores the same σ̂: the wire was never primed again in the run
         (docs/two-way.md, "What limits it"). Only after the cap: under R a σ̂ read low is common (0 in most
-        re-primes at −31 °C) and its early return end is reached, while the prime from cold's σ̂ is itself
-        ±50 MPa off there, and raising the end for every return started searches on wires still returning."""
+        re-primes, tuning seed 101) and its early return end is reached, the two wires' primes from cold read
+        58 and 113 MPa, and raising every return's end started searches on wires still returning."""
         s = self._primed_stress_mpa if math.isfinite(self._primed_stress_mpa) else self.stress_lo_mpa
         if self.on_pair and self._return_capped and math.isfinite(self._rest_stress_mpa):
             s = max(s, self._rest_stress_mpa)

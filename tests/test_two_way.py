@@ -228,34 +228,3 @@ def test_a_search_after_a_return_is_handed_over_at_the_models_peak_less_the_buff
         ctl.inner.temp_c = temp_c
         ctl._search(1001, [])                 # R flat at 30 ohm: it never climbed
         assert ctl._search_rose is handed_over, temp_c
-
-
-def test_a_released_wire_of_a_pair_after_a_capped_return_ends_the_next_at_no_less_than_its_cold_primes_stress() -> None:
-    # a re-prime's sigma-hat comes from the open-loop T~ at the peak, up to ~15 C off after a return; read low it
-    # clamps at 0, return_done_c(0) is not reached within the 3-tau cap, the search starts too late to finish
-    # before the next toggle, and the wire was never primed again (tuning seeds 101-103, A, 5 s toggles: wire B
-    # primed twice in 600 s). On a pair the partner is contracted at the end of a return, so after a capped return
-    # the next one ends at no less than the pre-tension its prime from cold read; one wire under a dead weight and
-    # a return that got there (R's cold chamber) are unchanged.
-    from smad.control.base import State
-    from smad.control.priming_v2 import COOL, SEARCH
-    from smad.control.two_way import RETURN_WAIT_TAU
-    for cfg, on_pair in ((pair_config(CycleSpec()), True), (load_config(), False)):
-        ctl = make_controller(cfg, "two-way")
-        ctl.state = State.PREHEAT
-        ctl.detector.peak_t_c, ctl.detector.peak_r_ohm = 84.0, float(ctl.inverse.q_inverse(84.0))
-        ctl.t_top_max_c = 84.0
-        ctl._enter_maintain(10, [])
-        rest = ctl.inverse.stress_from_t_peak(84.0)
-        assert rest > 40.0 and ctl._rest_stress_mpa == rest
-        ctl._primed_stress_mpa = 0.0             # the last re-prime read its peak ~15 C low
-        between_c = 0.5 * (ctl.return_done_c(0.0) + ctl.return_done_c(rest))
-        cap = math.ceil(RETURN_WAIT_TAU * ctl.model.time_constant_s / ctl.dt_s)
-        for k0, capped_before in ((100, False), (1000, True)):
-            ctl.phase, ctl._returning_since_k, ctl.inner.temp_c = COOL, k0, between_c
-            ctl._start_search(k0 + 1, [])
-            searching = capped_before and on_pair
-            assert (ctl.phase == SEARCH) is searching, (on_pair, capped_before)
-            if not searching:
-                ctl._start_search(k0 + cap + 1, [])      # the wait runs to the cap
-                assert ctl.phase == SEARCH and ctl._return_capped

@@ -59,8 +59,6 @@ class TwoWayController(AllstonController):
         self._ramp_ref_c = math.nan
         self._prime_c_scaling = math.nan     # c_scaling and σ̂ of the last real prime (trg.R in PREHEAT or SEARCH)
         self._prime_stress_mpa = math.nan
-        self._rest_stress_mpa = math.nan     # σ̂ of the prime from cold (PREHEAT): the pair at rest, both martensite
-        self._return_capped = False          # the last return's wait ran to RETURN_WAIT_TAU
         self._search_r_min_ohm = math.inf
         self._search_rise_ohm = 0.0
         self._search_escape_c = math.nan
@@ -99,28 +97,9 @@ class TwoWayController(AllstonController):
                 self.burst.arm(self.c_scaling, self.stress_est_mpa)
 
     def _enter_maintain(self, k: int, transitions: list[Transition]) -> None:
-        from_cold = self.state is State.PREHEAT
         super()._enter_maintain(k, transitions)
         self._prime_c_scaling = self.c_scaling
         self._prime_stress_mpa = self.stress_est_mpa
-        if from_cold:
-            self._rest_stress_mpa = self.stress_est_mpa
-
-    def return_stress_mpa(self) -> float:
-        """The stress a released wire's return ends at: the stress it was primed at (the pair comes back to the
-        same state every two toggles). On a pair, after a return that ran to the RETURN_WAIT_TAU cap, never
-        below the prime from cold's: its partner is contracted then, so it is stretched past where it stood
-        with both wires relaxed. A re-prime's σ̂ comes from T̃ at the peak, open loop since the return, which
-        the return's latent heat and h leave up to ~15 °C off; read low, σ̂ clamps at 0 and return_done_c(0)
-        lies where T̃ does not get within the cap, the search starts ~0.6 s before a 5 s toggle and never finds
-        the peak, and a mid-return actuation restores the same σ̂: the wire was never primed again in the run
-        (docs/two-way.md, "What limits it"). Only after the cap: under R a σ̂ read low is common (0 in most
-        re-primes, tuning seed 101) and its early return end is reached, the two wires' primes from cold read
-        58 and 113 MPa, and raising every return's end started searches on wires still returning."""
-        s = self._primed_stress_mpa if math.isfinite(self._primed_stress_mpa) else self.stress_lo_mpa
-        if self.on_pair and self._return_capped and math.isfinite(self._rest_stress_mpa):
-            s = max(s, self._rest_stress_mpa)
-        return s
 
     def return_done_c(self, stress_mpa: float) -> float:
         """T below which the model's cooling (A->M) branch has turned complete_fraction of the wire back:
@@ -139,12 +118,10 @@ class TwoWayController(AllstonController):
         since = getattr(self, "_returning_since_k", None)
         self._search_rose = True
         if since is not None:
-            s = self.return_stress_mpa()
+            s = self._primed_stress_mpa if math.isfinite(self._primed_stress_mpa) else self.stress_lo_mpa
             waited_s = (k - since) * self.dt_s
-            returned = not self.inner.temp_c > self.return_done_c(s)
-            if not returned and waited_s < RETURN_WAIT_TAU * self.model.time_constant_s:
+            if self.inner.temp_c > self.return_done_c(s) and waited_s < RETURN_WAIT_TAU * self.model.time_constant_s:
                 return
-            self._return_capped = not returned
             self._returning_since_k = None
             self._arm_rise_check(s)
             self._search_escape_c = self.inverse.t_peak_c(s) - self.t_buffer_c

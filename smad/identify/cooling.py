@@ -29,11 +29,9 @@ from smad.identify.holds import (
     Holds,
     PathModel,
     ResistanceSlopes,
-    electrothermal_gain,
+    feedback_terms,
     fit_branch,
     observed_wander,
-    own_fraction,
-    transformation_gain,
 )
 from smad.identify.phase import _PURE_WIDTHS, fit_phase, steady_points_of, xi_heating
 from smad.identify.steady import SteadyPoints
@@ -99,12 +97,8 @@ def fit_cooling(holds: Holds, branch_model: str, a_per_c: float, b_c_per_mpa: fl
             normalised=start.normalised, points=cold, residual_rms=start.residual_rms, branch_model=branch_model,
             wander=NO_WANDER, steady_start=(shift0, bc0), note=f"{exc}; this is the steady fit (no wander modelled)",
         )
-    gain = None if slopes is None else electrothermal_gain(holds, 1.0 - start.normalised, slopes)
-    own = kappa = None
-    if slopes is not None:
-        own = own_fraction(holds, start.stresses_mpa, start.plateaus_mm)
-        kappa = transformation_gain(holds, slopes, gain)
-    paths = PathModel.build(holds, wander, observed, realisations, gain, own, kappa)
+    feedback = feedback_terms(holds, slopes, start.normalised, start.stresses_mpa, start.plateaus_mm)
+    paths = PathModel.build(holds, wander, observed, realisations, *feedback)
     rows = np.flatnonzero(np.abs(start.a_per_c * u_cool) < _PURE_WIDTHS + start.a_per_c * 2.0 * PURE_MARGIN_C)
 
     def predict(p: np.ndarray) -> np.ndarray:

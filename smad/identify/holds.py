@@ -178,12 +178,9 @@ def electrothermal_gain(holds: Holds, xi: np.ndarray, slopes: ResistanceSlopes) 
     temperature (dR/dT at the hold's fraction ξ), so a hotter wire draws less power and T̂ drops by
     g δ (through the wire's lag), g = rise · (R − R_o)/(R (R_o + R)) · dR/dT. 0.03-0.14 on the thesis
     plan: the true wire's T = T̂ + δ carries its own share, a draw of another hold's wander does not."""
-    r = holds.steady_mean(holds.resistance_ohm)
-    rise = holds.steady_mean(holds.on_mid_c - holds.tamb_c)
     x = np.clip(np.nan_to_num(xi, nan=1.0), 0.0, 1.0)
     dr_dt = x * slopes.dr_dt_martensite_ohm_c + (1.0 - x) * slopes.dr_dt_austenite_ohm_c
-    ro = slopes.sense_ohm
-    g = rise * (r - ro) / (r * (ro + r)) * dr_dt
+    g = _rise_per_ohm(holds, slopes.sense_ohm) * dr_dt
     return np.where(np.isfinite(g), np.clip(g, 0.0, 1.0), 0.0)
 
 
@@ -207,16 +204,32 @@ def transformation_gain(holds: Holds, slopes: ResistanceSlopes, gain: np.ndarray
     feedback on that extra rise). 16-57 °C per unit of ξ in the transformation on the thesis plan: a
     draw that transforms 0.02 more than the hold did runs ~0.6 °C hotter, and the hold's own hot
     excursions, which advanced its fraction, ran that much hotter than the estimate plus the wander."""
-    r = holds.steady_mean(holds.resistance_ohm)
-    rise = holds.steady_mean(holds.on_mid_c - holds.tamb_c)
     t = holds.steady_mean(holds.on_mid_c)
     s0, s_t, s_s = slopes.step_ohm
     step = s0 + s_t * t + s_s * holds.stress_mpa
-    ro = slopes.sense_ohm
-    kappa = rise * (r - ro) / (r * (ro + r)) * step
+    kappa = _rise_per_ohm(holds, slopes.sense_ohm) * step
     g = np.zeros_like(kappa) if gain is None else np.asarray(gain)
     kappa = kappa / (1.0 + g)
     return np.where(np.isfinite(kappa), kappa, 0.0)
+
+
+def _rise_per_ohm(holds: Holds, sense_ohm: float) -> np.ndarray:
+    """Per hold, how far the steady rise falls per Ω the wire's R rises at fixed V_s (°C/Ω):
+    rise · (R − R_o)/(R (R_o + R)) = −rise · d ln P/dR, from P = V_s² R/(R_o + R)²."""
+    r = holds.steady_mean(holds.resistance_ohm)
+    rise = holds.steady_mean(holds.on_mid_c - holds.tamb_c)
+    return rise * (r - sense_ohm) / (r * (sense_ohm + r))
+
+
+def feedback_terms(holds: Holds, slopes: ResistanceSlopes | None, start_normalised: np.ndarray,
+                   stresses_mpa: Sequence[float], plateaus_mm: Sequence[tuple[float, float]]
+                   ) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+    """PathModel.build's gain, xi_own and kappa_c from a steady start fit (its normalised 1 − ξ, its
+    sets' plateaus); all None without slopes (no feedback)."""
+    if slopes is None:
+        return None, None, None
+    gain = electrothermal_gain(holds, 1.0 - start_normalised, slopes)
+    return gain, own_fraction(holds, stresses_mpa, plateaus_mm), transformation_gain(holds, slopes, gain)
 
 
 def with_feedback(w: np.ndarray, gain: float, period_s: float, wire_tau_s: float) -> np.ndarray:

@@ -38,11 +38,9 @@ from smad.identify.holds import (
     Holds,
     PathModel,
     ResistanceSlopes,
-    electrothermal_gain,
+    feedback_terms,
     fit_branch,
     observed_wander,
-    own_fraction,
-    transformation_gain,
 )
 from smad.identify.steady import SteadyPoints
 from smad.identify.wander import NO_WANDER, Wander
@@ -212,13 +210,9 @@ def fit_phase_paths(
             # hottest instant): keep that, and say so
             start.note = f"{exc}; this is the steady fit (no wander modelled)"
             return start
-    gain = None if slopes is None else electrothermal_gain(holds, 1.0 - start.normalised, slopes)
-    own = kappa = None
-    if slopes is not None:
-        own = own_fraction(holds, start.stresses_mpa, start.plateaus_mm)
-        kappa = transformation_gain(holds, slopes, gain)
-    paths = PathModel.build(holds, wander, observed, REALISATIONS if realisations is None else realisations, gain,
-                            own, kappa)
+    feedback = feedback_terms(holds, slopes, start.normalised, start.stresses_mpa, start.plateaus_mm)
+    paths = PathModel.build(holds, wander, observed, REALISATIONS if realisations is None else realisations,
+                            *feedback)
     # trials far outside the transformation stay on a plateau whatever the candidate: ξ from u alone
     active = np.abs(a0 * (u_ss - c0)) < _PURE_WIDTHS + a0 * 2.0 * PURE_MARGIN_C
     rows = np.flatnonzero(active)
